@@ -1,0 +1,1 @@
+"""terrains package."""
