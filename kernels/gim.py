@@ -1,0 +1,434 @@
+"""The GIM observer: finite-time Generic Internal Model states of the actor observation.
+
+Math (docs/GIM.md, paper Sections III-B, IV-C, IV-D): every scalar channel ``y_j`` drives its own
+filter ``d/dt eta_j = F eta_j + g y_j`` with the Laguerre pair
+
+    F = -lambda I - 2 lambda S   (S: strictly lower-triangular ones),   g = sqrt(2 lambda) 1,
+
+whose impulse responses ``e^{Ft} g`` are orthonormal in L2[0, inf) (controllability Gramian = I).
+Time is counted in policy steps (``dt = 1`` per 50 Hz step) and the observation is held over a
+step (zero-order hold): ``eta(k+1) = A eta(k) + B y(k)``, ``A = e^{F dt}``, ``B = int_0^dt e^{Fs} ds g``.
+
+Index convention (used by every variant, tested in tests/test_gim.py): after ``update(o_t)`` the
+state covers the current observation and the ``T - 1`` before it,
+
+    state = eta_T(t) = sum_{i=0}^{T-1} A^i B o_{t-i}      (window T)
+    state = eta(t)   = sum_{i>=0}    A^i B o_{t-i}      (window None: no window, plain recursion)
+
+In GIM.md's indexing (``eta(k)`` driven by ``y(k-1)``) this is ``eta_T(t+1) = eta(t+1) - A^T eta(t+1-T)``.
+
+What it encodes in gimwarp: all 45 channels of the one-step actor observation ``o_t`` (command 3,
+base angular velocity 3, projected gravity 3, joint position - default 12, joint velocity 12,
+previous action 12), after scaling and noise, i.e. exactly the vector the policy's one-step branch
+sees. With ``num_channels = 45`` and ``dim = 10`` the state is the paper's 450-vector, laid out
+channel-major: channel ``c`` occupies columns ``c*dim .. c*dim + dim - 1`` (eq. (4)).
+
+Resets (GIM.md section 4) are flagged by ``reset(mask)`` and applied by the next ``update``:
+``"hold"`` fills the history with the first observation ``y_0`` after the reset (state
+``(sum_i A^i B) y_0``; for window None the steady state ``(I - A)^{-1} B y_0 = -F^{-1} g y_0``),
+``"zero"`` starts from an empty history (state ``B y_0``). A new observer starts as if reset.
+"""
+
+import math
+
+import numpy as np
+import torch
+import warp as wp
+
+RESET_MODES = ("hold", "zero")
+# The update kernel keeps a per-thread 16-bit control word: the low 15 bits are the ring head, the
+# top bit is the pending-reset flag. Hence the window limit.
+MAX_WINDOW = 0x7FFF
+_RESET_BIT = wp.constant(0x8000)
+_HEAD_MASK = wp.constant(0x7FFF)
+
+
+# --------------------------------------------------------------------------------------------------
+# Matrices (float64 numpy, host side, computed once)
+
+
+def _check_filter_args(dim: int, eigenvalue: float, dt: float) -> None:
+    if isinstance(dim, bool) or not isinstance(dim, int | np.integer) or dim < 1:
+        raise ValueError(f"dim must be an integer >= 1, got {dim!r}")
+    if not math.isfinite(eigenvalue) or eigenvalue >= 0.0:
+        raise ValueError(f"eigenvalue must be a finite negative number (F Hurwitz), got {eigenvalue!r}")
+    if not math.isfinite(dt) or dt <= 0.0:
+        raise ValueError(f"dt must be a finite positive number, got {dt!r}")
+
+
+def _expm_laguerre(lam: float, nilpotent: np.ndarray, t: float) -> np.ndarray:
+    """expm((-lam I + N) t) for nilpotent N (N^m = 0): e^{-lam t} times a finite series.
+
+    The series is exact, but its terms alternate in sign and grow like (|N| t)^k / k!, so for long
+    steps or large m it would cancel catastrophically. Scale t down until the terms stay O(10)
+    (the bound (x (m-1))^k / (k! (k-1)!) on the entries of (N t)^k / k!), then square back: A is a
+    contraction (F + F^T <= 0), so squaring does not amplify the error.
+    """
+    m = nilpotent.shape[0]
+    x = float(np.abs(nilpotent).max(initial=0.0)) * t * max(m - 1, 1)
+    squarings = max(0, math.ceil(math.log2(x / 8.0))) if x > 8.0 else 0
+    h = t / 2.0**squarings
+    term = np.eye(m)
+    series = np.eye(m)
+    nh = nilpotent * h
+    for k in range(1, m):  # N^m = 0: the series ends here exactly
+        term = term @ nh / k
+        series = series + term
+    out = math.exp(-lam * h) * series
+    for _ in range(squarings):
+        out = out @ out
+    return out
+
+
+def gim_matrices(
+    dim: int = 10, eigenvalue: float = -0.3, dt: float = 1.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The Laguerre pair (F, g) and its zero-order-hold discretisation (A, B), float64.
+
+    Returns F (dim, dim), g (dim,), A = e^{F dt} (dim, dim), B = F^{-1} (A - I) g (dim,).
+    All eigenvalues of F equal ``eigenvalue`` (= -lambda); ``F + F^T + g g^T = 0``, so the
+    controllability Gramian is the identity and ``e^{Ft} g`` is orthonormal.
+    """
+    _check_filter_args(dim, eigenvalue, dt)
+    lam = -float(eigenvalue)
+    strict_lower = np.tril(np.ones((dim, dim)), -1)
+    nilpotent = -2.0 * lam * strict_lower
+    F = -lam * np.eye(dim) + nilpotent
+    g = np.full(dim, math.sqrt(2.0 * lam))
+    A = _expm_laguerre(lam, nilpotent, float(dt))
+    # F is Hurwitz, hence invertible; B = int_0^dt e^{Fs} ds g = F^{-1} (e^{F dt} - I) g. F^{-1} is
+    # well conditioned here (entries bounded by 2 / lambda), so a plain solve is accurate.
+    B = np.linalg.solve(F, (A - np.eye(dim)) @ g)
+    return F, g, A, B
+
+
+def window_weights(A: np.ndarray, B: np.ndarray, window: int) -> np.ndarray:
+    """The direct-form weight table W (dim, window) with ``W[:, i] = A^i B`` (i = age in steps)."""
+    if isinstance(window, bool) or not isinstance(window, int | np.integer) or window < 1:
+        raise ValueError(f"window must be an integer >= 1, got {window!r}")
+    A = np.asarray(A, dtype=np.float64)
+    col = np.asarray(B, dtype=np.float64).copy()
+    W = np.empty((col.shape[0], window))
+    for i in range(window):
+        W[:, i] = col
+        col = A @ col
+    return W
+
+
+def encode_history_torch(history: torch.Tensor, W: torch.Tensor | np.ndarray) -> torch.Tensor:
+    """Torch reference of the windowed encoding, differentiable (for the learning code and tests).
+
+    history: (batch, window, channels), newest first (history[:, 0] = o_t).
+    W: (dim, window) from ``window_weights``.
+    Returns (batch, channels * dim), channel-major like ``GIMObserver.state``.
+    """
+    W = torch.as_tensor(W, dtype=history.dtype, device=history.device)
+    if history.ndim != 3 or history.shape[1] != W.shape[1]:
+        raise ValueError(
+            f"history must be (batch, window={W.shape[1]}, channels), got {tuple(history.shape)}"
+        )
+    out = torch.einsum("bic,ji->bcj", history, W)
+    return out.reshape(history.shape[0], -1)
+
+
+# --------------------------------------------------------------------------------------------------
+# Kernels
+#
+# Form chosen: the DIRECT window sum over a ring buffer of the last T-1 observations, one thread
+# per (env, channel). The kernel is bandwidth-bound (about one multiply-add per byte moved), so the
+# choice is by bytes per (env, channel) per step, float32, m = dim, T = window:
+#   direct + ring:      read o_t 4, T-1 old obs 4(T-1), control word 2;
+#                       write o_t into the ring 4, state 4m, control word 2       = 4T + 4m + 8
+#   direct + shift reg: as the ring, but moves the whole window each step:     = 8T + 4m
+#   recursive (eta_T(t) = A eta_T(t-1) + B o_t - A^T B o_{t-T}, ring of obs):
+#                       read o_t, state, o_{t-T}; write state, ring, control     = 8m + 16
+#   recursive, GIM.md variant (running eta plus a ring of past eta):              ~ 16m + 8
+# For the paper's m = 10, T = 6 the ring is 72 B against 88 (shift) and 96 (recursive); the ring
+# stays cheapest for T < m + 2. The recursive forms also subtract two large, nearly equal terms in
+# float32 at every step, so their error drifts with the signal's magnitude, while the direct sum is
+# a fresh T-term dot product each step (error < (T+1) eps |W| |y|) and makes resets trivial.
+# Window None has no window, so it is the plain recursion eta(t) = A eta(t-1) + B o_t in place on
+# the state (read 4m + 4 + 2, write 4m).
+#
+# Why a per-thread control word instead of one global step counter: a single launch cannot both
+# read and advance a shared counter without a race (late threads would see the new value), and a
+# second launch per update is not allowed. The word is 2 bytes against ~70 moved, and it also holds
+# the reset flag, which likewise must be cleared by the thread that consumes it.
+#
+# dim, window and the reset mode are runtime arguments, not compile-time constants, so every
+# configuration shares one compiled module. The weight table (dim x window floats) is read by all
+# threads at the same address, which the L1 broadcasts.
+
+
+@wp.kernel
+def _encode_window(
+    # in
+    obs: wp.array2d(dtype=wp.float32),
+    weights: wp.array2d(dtype=wp.float32),
+    reset_weights: wp.array(dtype=wp.float32),
+    reset_fill: wp.float32,
+    dim: int,
+    window: int,
+    # out
+    ring_out: wp.array3d(dtype=wp.float32),
+    ctrl_out: wp.array2d(dtype=wp.uint16),
+    state_out: wp.array2d(dtype=wp.float32),
+):
+    """One step of the windowed encoding for env ``worldid``, channel ``c``.
+
+    obs: (num_envs, C). weights: (dim, window), W[:, i] = A^i B. reset_weights: (dim,), the state
+    per unit of y_0 on reset. ring_out: (max(window - 1, 1), num_envs, C), read-modify-write; slot
+    ``head`` holds the oldest observation (age T-1), ``head - a`` (mod T-1) the one of age a.
+    ctrl_out: (num_envs, C) head | reset bit, read-modify-write. state_out: (num_envs, C * dim).
+    """
+    worldid, c = wp.tid()
+    y = obs[worldid, c]
+    word = int(ctrl_out[worldid, c])
+    head = word & _HEAD_MASK
+    nhist = window - 1
+    base = c * dim
+
+    if word & _RESET_BIT:
+        fill = y * reset_fill
+        for a in range(nhist):
+            ring_out[a, worldid, c] = fill
+        for j in range(dim):
+            state_out[worldid, base + j] = reset_weights[j] * y
+    else:
+        for j in range(dim):
+            acc = weights[j, 0] * y
+            slot = head
+            for a in range(1, window):
+                slot -= 1
+                if slot < 0:
+                    slot += nhist
+                acc += weights[j, a] * ring_out[slot, worldid, c]
+            state_out[worldid, base + j] = acc
+
+    if nhist > 0:
+        # The oldest observation has just been used for the last time: o_t takes its slot.
+        ring_out[head, worldid, c] = y
+        head += 1
+        if head == nhist:
+            head = 0
+    ctrl_out[worldid, c] = wp.uint16(head)
+
+
+@wp.kernel
+def _integrate_state(
+    # in
+    obs: wp.array2d(dtype=wp.float32),
+    A: wp.array2d(dtype=wp.float32),
+    B: wp.array(dtype=wp.float32),
+    reset_weights: wp.array(dtype=wp.float32),
+    dim: int,
+    # out
+    ctrl_out: wp.array2d(dtype=wp.uint16),
+    state_out: wp.array2d(dtype=wp.float32),
+):
+    """One step of the infinite-horizon recursion eta(t) = A eta(t-1) + B o_t, in place.
+
+    obs: (num_envs, C). A: (dim, dim) lower-triangular. B, reset_weights: (dim,).
+    ctrl_out: (num_envs, C), reset bit, cleared here. state_out: (num_envs, C * dim), read-modify-write.
+    """
+    worldid, c = wp.tid()
+    y = obs[worldid, c]
+    base = c * dim
+    if int(ctrl_out[worldid, c]) & _RESET_BIT:
+        for j in range(dim):
+            state_out[worldid, base + j] = reset_weights[j] * y
+        ctrl_out[worldid, c] = wp.uint16(0)
+        return
+    # A is lower-triangular: row j needs only entries k <= j, so going from the last row up lets
+    # the update overwrite the state in place without a scratch copy.
+    for jj in range(dim):
+        j = dim - 1 - jj
+        acc = B[j] * y
+        for k in range(j + 1):
+            acc += A[j, k] * state_out[worldid, base + k]
+        state_out[worldid, base + j] = acc
+
+
+@wp.kernel
+def _flag_reset(
+    # in
+    mask: wp.array(dtype=wp.uint8),
+    # out
+    ctrl_out: wp.array2d(dtype=wp.uint16),
+):
+    """Mark every channel of the masked envs; the next update restarts them. mask: (num_envs,)."""
+    worldid, c = wp.tid()
+    if mask[worldid] != wp.uint8(0):
+        ctrl_out[worldid, c] = wp.uint16(int(ctrl_out[worldid, c]) | _RESET_BIT)
+
+
+# --------------------------------------------------------------------------------------------------
+# Public launchers
+
+
+def encode_window(
+    obs: wp.array,
+    weights: wp.array,
+    reset_weights: wp.array,
+    reset_fill: float,
+    ring_out: wp.array,
+    ctrl_out: wp.array,
+    state_out: wp.array,
+) -> None:
+    """Advance the windowed GIM state of every (env, channel) by one step (one launch)."""
+    dim, window = weights.shape
+    wp.launch(
+        _encode_window,
+        dim=obs.shape,
+        inputs=[obs, weights, reset_weights, float(reset_fill), dim, window],
+        outputs=[ring_out, ctrl_out, state_out],
+        device=obs.device,
+    )
+
+
+def integrate_state(
+    obs: wp.array, A: wp.array, B: wp.array, reset_weights: wp.array, ctrl_out: wp.array, state_out: wp.array
+) -> None:
+    """Advance the infinite-horizon GIM state of every (env, channel) by one step (one launch)."""
+    wp.launch(
+        _integrate_state,
+        dim=obs.shape,
+        inputs=[obs, A, B, reset_weights, A.shape[0]],
+        outputs=[ctrl_out, state_out],
+        device=obs.device,
+    )
+
+
+def flag_reset(mask: wp.array, ctrl_out: wp.array) -> None:
+    """Flag the envs in ``mask`` (num_envs,) uint8 for restart at the next update (one launch)."""
+    wp.launch(_flag_reset, dim=ctrl_out.shape, inputs=[mask], outputs=[ctrl_out], device=ctrl_out.device)
+
+
+# --------------------------------------------------------------------------------------------------
+# Observer
+
+
+def _as_warp(x, name: str, dtype, shape: tuple[int, ...], device: wp.Device) -> wp.array:
+    """Wrap a torch tensor or check a wp.array without copying or synchronising (attribute checks)."""
+    if isinstance(x, torch.Tensor):
+        if x.dtype == torch.bool and dtype == wp.uint8:
+            x = x.view(torch.uint8)  # same bytes; no copy
+        torch_dtype = wp.dtype_to_torch(dtype)
+        if x.dtype != torch_dtype:
+            raise ValueError(f"{name} must have dtype {torch_dtype}, got {x.dtype}")
+        if tuple(x.shape) != shape:
+            raise ValueError(f"{name} must have shape {shape}, got {tuple(x.shape)}")
+        if wp.device_from_torch(x.device) != device:
+            raise ValueError(f"{name} must be on the observer's device {device}, got {x.device}")
+        if not x.is_contiguous():
+            raise ValueError(f"{name} must be contiguous")
+        return wp.from_torch(x, dtype=dtype)
+    if isinstance(x, wp.array):
+        if x.dtype == wp.bool and dtype == wp.uint8:
+            x = wp.array(ptr=x.ptr, dtype=wp.uint8, shape=x.shape, device=x.device)
+        if x.dtype != dtype:
+            raise ValueError(f"{name} must have dtype {dtype.__name__}, got {x.dtype.__name__}")
+        if tuple(x.shape) != shape:
+            raise ValueError(f"{name} must have shape {shape}, got {tuple(x.shape)}")
+        if x.device != device:
+            raise ValueError(f"{name} must be on the observer's device {device}, got {x.device}")
+        if not x.is_contiguous:
+            raise ValueError(f"{name} must be contiguous")
+        return x
+    raise ValueError(f"{name} must be a torch.Tensor or wp.array, got {type(x).__name__}")
+
+
+class GIMObserver:
+    """Per-env, per-channel finite-time GIM states, updated in place on the device.
+
+    ``state`` is a zero-copy torch view (num_envs, num_channels * dim), channel-major, equal to
+    eta_T after the last ``update`` (convention in the module docstring). ``update`` and ``reset``
+    are one launch each, never synchronise, and keep all per-step state in device arrays, so both
+    can be captured in a CUDA graph (capture with the obs / mask buffers you will reuse).
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        num_channels: int,
+        dim: int = 10,
+        eigenvalue: float = -0.3,
+        window: int | None = 6,
+        dt: float = 1.0,
+        device=None,
+        reset_mode: str = "hold",
+    ):
+        for name, value in (("num_envs", num_envs), ("num_channels", num_channels)):
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if window is not None and (
+            isinstance(window, bool)
+            or not isinstance(window, int | np.integer)
+            or not 1 <= window <= MAX_WINDOW
+        ):
+            raise ValueError(
+                f"window must be None (no window) or an integer in [1, {MAX_WINDOW}], got {window!r}"
+            )
+        if reset_mode not in RESET_MODES:
+            raise ValueError(f"reset_mode must be one of {RESET_MODES}, got {reset_mode!r}")
+        F, g, A, B = gim_matrices(dim, eigenvalue, dt)
+
+        self.num_envs = int(num_envs)
+        self.num_channels = int(num_channels)
+        self.dim = int(dim)
+        self.window = None if window is None else int(window)
+        self.reset_mode = reset_mode
+        self.device = wp.get_device(device)
+        shape = (self.num_envs, self.num_channels)
+
+        with wp.ScopedDevice(self.device):
+            if self.window is None:
+                self.A = wp.array(A, dtype=wp.float32)
+                self.B = wp.array(B, dtype=wp.float32)
+                # Holding y_0 forever: eta = (I - A)^{-1} B y_0 = -F^{-1} g y_0 (continuous steady state).
+                hold = np.linalg.solve(-F, g)
+                self.weights = None
+                self._ring = None
+            else:
+                W = window_weights(A, B, self.window)
+                self.weights = wp.array(W, dtype=wp.float32)
+                hold = W.sum(axis=1)
+                self._ring = wp.zeros((max(self.window - 1, 1), *shape), dtype=wp.float32)
+            reset_weights = hold if reset_mode == "hold" else B
+            self._reset_weights = wp.array(reset_weights, dtype=wp.float32)
+            self._reset_fill = 1.0 if reset_mode == "hold" else 0.0
+            # Every env starts flagged: the first update applies the reset mode.
+            self._ctrl = wp.full(shape, _RESET_BIT, dtype=wp.uint16)
+            self._state = wp.zeros((self.num_envs, self.num_channels * self.dim), dtype=wp.float32)
+        self.state = wp.to_torch(self._state)
+        self._obs_key = None
+        self._obs_wp = None
+
+    def _wrap_obs(self, obs) -> wp.array:
+        # Reuse the wrapper while the caller feeds the same buffer (the usual case): saves the
+        # Python cost of wp.from_torch on every step.
+        if isinstance(obs, torch.Tensor):
+            key = (obs.data_ptr(), tuple(obs.shape), obs.stride(), obs.dtype, obs.device)
+            if key != self._obs_key:
+                self._obs_wp = _as_warp(
+                    obs, "obs", wp.float32, (self.num_envs, self.num_channels), self.device
+                )
+                self._obs_key = key
+            return self._obs_wp
+        return _as_warp(obs, "obs", wp.float32, (self.num_envs, self.num_channels), self.device)
+
+    def update(self, obs) -> torch.Tensor:
+        """Advance every env by one step with ``obs`` (num_envs, num_channels) float32; returns state."""
+        o = self._wrap_obs(obs)
+        if self.window is None:
+            integrate_state(o, self.A, self.B, self._reset_weights, self._ctrl, self._state)
+        else:
+            encode_window(
+                o, self.weights, self._reset_weights, self._reset_fill, self._ring, self._ctrl, self._state
+            )
+        return self.state
+
+    def reset(self, mask) -> None:
+        """Restart the envs in ``mask`` (num_envs,) bool/uint8 at their next ``update``."""
+        m = _as_warp(mask, "mask", wp.uint8, (self.num_envs,), self.device)
+        flag_reset(m, self._ctrl)
