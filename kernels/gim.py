@@ -318,7 +318,7 @@ def _as_warp(x, name: str, dtype, shape: tuple[int, ...], device: wp.Device) -> 
             raise ValueError(f"{name} must have dtype {torch_dtype}, got {x.dtype}")
         if tuple(x.shape) != shape:
             raise ValueError(f"{name} must have shape {shape}, got {tuple(x.shape)}")
-        if wp.device_from_torch(x.device) != device:
+        if x.device != torch.device(wp.device_to_torch(device)):
             raise ValueError(f"{name} must be on the observer's device {device}, got {x.device}")
         if not x.is_contiguous():
             raise ValueError(f"{name} must be contiguous")

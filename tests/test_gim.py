@@ -1,0 +1,393 @@
+"""GIM observer: matrices against scipy, kernel against float64 numpy references (both forms).
+
+Float32 tolerance used throughout (u = 2^-24, unit roundoff): for a window T the kernel computes a
+T-term dot product with float32 weights, so |state - ref| <= (T + 2) u * (|W| |y|) elementwise,
+where |W| |y| = sum_i |A^i B| |y_{t-i}| is the size of the summed terms. Window None runs a
+recursion whose rounding errors are carried (and damped) by A; there the bound is 4 (dim + 2) u
+times the same term-size sum over the whole history.
+"""
+
+import numpy as np
+import pytest
+import scipy.linalg as sl
+import torch
+import warp as wp
+
+from kernels.gim import GIMObserver, encode_history_torch, gim_matrices, window_weights
+
+U32 = 2.0**-24
+DIMS = (1, 4, 10, 45)
+WINDOWS = (1, 6, 20, None)
+
+
+def _block_expm(F, g, dt):
+    m = F.shape[0]
+    M = np.zeros((m + 1, m + 1))
+    M[:m, :m] = F * dt
+    M[:m, m] = g * dt
+    E = sl.expm(M)
+    return E[:m, :m], E[:m, m]
+
+
+# ------------------------------------------------------------------------------------------------
+# Matrices
+
+
+@pytest.mark.parametrize("dim", DIMS)
+@pytest.mark.parametrize("eigenvalue", [-0.3, -1.7])
+def test_gramian_identity_and_eigenvalues(dim, eigenvalue):
+    F, g, _, _ = gim_matrices(dim, eigenvalue)
+    np.testing.assert_allclose(F + F.T + np.outer(g, g), 0.0, atol=1e-12)
+    P = sl.solve_continuous_lyapunov(F, -np.outer(g, g))  # F P + P F^T + g g^T = 0
+    np.testing.assert_allclose(P, np.eye(dim), atol=1e-12)
+    # F is lower-triangular, so its eigenvalues are its diagonal (a numerical eigvals of this
+    # Jordan-like matrix would only be accurate to eps^(1/dim)).
+    assert np.array_equal(np.triu(F, 1), np.zeros((dim, dim)))
+    np.testing.assert_allclose(np.diag(F), eigenvalue, rtol=1e-15)
+    N = F - eigenvalue * np.eye(dim)
+    np.testing.assert_allclose(np.linalg.matrix_power(N, dim), 0.0, atol=1e-12)
+
+
+def test_reference_values():
+    _, _, A, B = gim_matrices(10, -0.3, 1.0)
+    assert A[0, 0] == pytest.approx(np.exp(-0.3), abs=1e-15)
+    assert A[0, 0] == pytest.approx(0.740818, abs=1e-6)
+    A6 = np.linalg.matrix_power(A, 6)
+    assert A6[0, 0] == pytest.approx(np.exp(-1.8), abs=1e-15)
+    assert A6[0, 0] == pytest.approx(0.165299, abs=1e-6)
+    assert B[0] == pytest.approx(0.669204, abs=1e-6)
+    assert B[9] == pytest.approx(-0.095875, abs=1e-6)
+
+
+@pytest.mark.parametrize("dim", DIMS)
+@pytest.mark.parametrize(
+    ("eigenvalue", "dt"), [(-0.3, 1.0), (-0.3, 0.02), (-0.3, 0.37), (-0.3, 5.0), (-2.0, 1.5)]
+)
+def test_discretisation_matches_scipy(dim, eigenvalue, dt):
+    F, g, A, B = gim_matrices(dim, eigenvalue, dt)
+    A_ref, B_ref = _block_expm(F, g, dt)
+    np.testing.assert_allclose(A, A_ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(B, B_ref, rtol=0, atol=1e-12)
+    # Holding y forever reaches the continuous steady state -F^{-1} g.
+    np.testing.assert_allclose(np.linalg.solve(np.eye(dim) - A, B), np.linalg.solve(-F, g), atol=1e-10)
+
+
+def test_window_weights():
+    _, _, A, B = gim_matrices(10, -0.3, 1.0)
+    W = window_weights(A, B, 6)
+    assert W.shape == (10, 6)
+    for i in range(6):
+        np.testing.assert_allclose(W[:, i], np.linalg.matrix_power(A, i) @ B, atol=1e-15)
+
+
+# ------------------------------------------------------------------------------------------------
+# float64 references
+
+
+def _padded(ys, pad, mode):
+    """ys (steps, N, C) -> (pad + steps, N, C) with the reset-mode pre-history prepended."""
+    fill = ys[:1] if mode == "hold" else np.zeros_like(ys[:1])
+    return np.concatenate([np.repeat(fill, pad, axis=0), ys])
+
+
+def reference_direct(ys, A, B, window, mode="hold"):
+    """Direct form: state after step t = sum_{i<T} A^i B y_{t-i}, (steps, N, C*dim) float64.
+
+    Window None: sum over the whole sequence plus the pre-history in closed form, A^{t+1} s y_0
+    with the steady state s = (I - A)^{-1} B (hold) or 0 (zero)."""
+    steps, n, c = ys.shape
+    m = A.shape[0]
+    out = np.empty((steps, n, c, m))
+    if window is None:
+        W = window_weights(A, B, steps)
+        s = np.linalg.solve(np.eye(m) - A, B) if mode == "hold" else np.zeros(m)
+        for t in range(steps):
+            out[t] = np.einsum("inc,ji->ncj", ys[t::-1], W[:, : t + 1])
+            out[t] += np.einsum("nc,j->ncj", ys[0], np.linalg.matrix_power(A, t + 1) @ s)
+        return out.reshape(steps, n, -1)
+    W = window_weights(A, B, window)
+    yp = _padded(ys, window - 1, mode)
+    for t in range(steps):
+        out[t] = np.einsum("inc,ji->ncj", yp[t : t + window][::-1], W)
+    return out.reshape(steps, n, -1)
+
+
+def reference_recursive(ys, A, B, window, mode="hold"):
+    """Recursive form: eta(t) = A eta(t-1) + B y_t, eta_T(t) = eta(t) - A^T eta(t-T).
+
+    eta before the first step is the pre-history's state (stationary under hold, 0 under zero)."""
+    steps, n, _ = ys.shape
+    m = A.shape[0]
+    s = np.linalg.solve(np.eye(m) - A, B) if mode == "hold" else np.zeros(m)
+    etas = [np.einsum("nc,j->ncj", ys[0], s)]
+    for t in range(steps):
+        etas.append(etas[-1] @ A.T + np.einsum("nc,j->ncj", ys[t], B))
+    if window is None:
+        return np.stack(etas[1:]).reshape(steps, n, -1)
+    AT = np.linalg.matrix_power(A, window)
+    out = [etas[t + 1] - etas[max(t + 1 - window, 0)] @ AT.T for t in range(steps)]
+    return np.stack(out).reshape(steps, n, -1)
+
+
+def term_size(ys, A, B, window, pad_none=300):
+    """sum_i |A^i B| |y_{t-i}| with the hold pre-history: the magnitude the float32 sums work on."""
+    steps, n, _ = ys.shape
+    pad = pad_none if window is None else window - 1
+    yp = _padded(np.abs(ys), pad, "hold")
+    T = pad + steps if window is None else window
+    absW = np.abs(window_weights(A, B, T))
+    out = []
+    for t in range(steps):
+        hist = yp[max(pad + t + 1 - T, 0) : pad + t + 1][::-1]
+        out.append(np.einsum("inc,ji->ncj", hist, absW[:, : hist.shape[0]]))
+    return np.stack(out).reshape(steps, n, -1)
+
+
+def tolerance(window, dim):
+    return (window + 2) * U32 if window is not None else 4 * (dim + 2) * U32
+
+
+def run_observer(obs_seq, device, **kw):
+    n, c = obs_seq.shape[1:]
+    ob = GIMObserver(n, c, device=device, **kw)
+    buf = torch.zeros((n, c), dtype=torch.float32, device=wp.device_to_torch(ob.device))
+    states = []
+    for t in range(obs_seq.shape[0]):
+        buf.copy_(torch.from_numpy(obs_seq[t]))
+        ob.update(buf)
+        states.append(ob.state.cpu().numpy().copy())
+    return ob, np.stack(states)
+
+
+def _random_obs(rng, steps, n, c):
+    # Channels of different scales and offsets, like a real observation vector.
+    scale = rng.uniform(0.1, 10.0, size=c)
+    offset = rng.uniform(-3.0, 3.0, size=c)
+    return (offset + scale * rng.standard_normal((steps, n, c))).astype(np.float32)
+
+
+# ------------------------------------------------------------------------------------------------
+# Kernel against the references
+
+
+@pytest.mark.parametrize("window", WINDOWS)
+@pytest.mark.parametrize("dim", DIMS)
+@pytest.mark.parametrize("channels", [1, 45])
+def test_kernel_matches_both_references(device, window, dim, channels):
+    rng = np.random.default_rng(1000 * dim + channels + (window or 0))
+    steps = 30 if window is None else 2 * window + 5
+    ys = _random_obs(rng, steps, 5, channels)
+    _, _, A, B = gim_matrices(dim, -0.3, 1.0)
+    y64 = ys.astype(np.float64)
+    direct = reference_direct(y64, A, B, window)
+    recursive = reference_recursive(y64, A, B, window)
+    size = term_size(y64, A, B, window)
+    # The two float64 forms agree to float64 rounding.
+    assert np.all(np.abs(direct - recursive) <= 1e-12 * (1.0 + size))
+    _, states = run_observer(ys, device, dim=dim, window=window)
+    assert states.shape == direct.shape
+    err = np.abs(states - direct)
+    assert np.all(err <= tolerance(window, dim) * size), (err / size).max()
+
+
+@pytest.mark.parametrize("window", [6, None])
+def test_kernel_other_dt_and_eigenvalue(device, window):
+    rng = np.random.default_rng(7)
+    ys = _random_obs(rng, 25, 3, 4)
+    _, _, A, B = gim_matrices(4, -0.8, 0.25)
+    _, states = run_observer(ys, device, dim=4, eigenvalue=-0.8, dt=0.25, window=window)
+    ref = reference_direct(ys.astype(np.float64), A, B, window)
+    size = term_size(ys.astype(np.float64), A, B, window)
+    assert np.all(np.abs(states - ref) <= tolerance(window, 4) * size)
+
+
+@pytest.mark.parametrize("window", [1, 6])
+def test_index_convention_impulse(device, window):
+    """Zero history, an impulse in channel 1 at step 0: after update k the state of channel 1 is
+    A^k B = W[:, k] for k < T (state covers o_t .. o_{t-T+1}) and 0 from k = T on."""
+    dim, steps, c = 4, window + 3, 3
+    ys = np.zeros((steps, 2, c), np.float32)
+    ys[0, :, 1] = 1.0
+    _, _, A, B = gim_matrices(dim, -0.3, 1.0)
+    W = window_weights(A, B, window)
+    _, states = run_observer(ys, device, dim=dim, window=window, reset_mode="zero")
+    for k in range(steps):
+        expected = np.zeros((2, c, dim))
+        if k < window:
+            expected[:, 1] = W[:, k]
+        np.testing.assert_allclose(states[k].reshape(2, c, dim), expected, rtol=1e-6, atol=1e-7)
+
+
+def test_zero_mode_first_step_is_B_y(device):
+    ys = _random_obs(np.random.default_rng(3), 8, 4, 5)
+    _, _, A, B = gim_matrices(10, -0.3, 1.0)
+    for window in (6, None):
+        _, states = run_observer(ys, device, window=window, reset_mode="zero")
+        ref = reference_direct(ys.astype(np.float64), A, B, window, mode="zero")
+        np.testing.assert_allclose(states[0], np.einsum("nc,j->ncj", ys[0], B).reshape(4, -1), rtol=1e-6)
+        size = term_size(ys.astype(np.float64), A, B, window)
+        assert np.all(np.abs(states - ref) <= tolerance(window, 10) * size)
+
+
+# ------------------------------------------------------------------------------------------------
+# Resets
+
+
+@pytest.mark.parametrize("window", [6, None])
+@pytest.mark.parametrize("mode", ["hold", "zero"])
+def test_reset_mid_sequence(device, window, mode):
+    rng = np.random.default_rng(11)
+    n, c, dim, steps = 16, 6, 10, 30
+    ys = _random_obs(rng, steps, n, c)
+    resets = {9: rng.random(n) < 0.4, 17: rng.random(n) < 0.4}
+    resets[17][0] = True  # an env reset twice
+    _, plain = run_observer(ys, device, dim=dim, window=window, reset_mode=mode)
+
+    ob = GIMObserver(n, c, dim=dim, window=window, device=device, reset_mode=mode)
+    tdev = wp.device_to_torch(ob.device)
+    buf = torch.zeros((n, c), device=tdev)
+    states = []
+    for t in range(steps):
+        if t in resets:  # flagged after step t-1; applied by the update of step t
+            mask = resets[t]
+            if t == 9:
+                ob.reset(torch.from_numpy(mask).to(tdev))  # torch bool
+            else:
+                ob.reset(wp.array(mask.astype(np.uint8), dtype=wp.uint8, device=ob.device))
+        buf.copy_(torch.from_numpy(ys[t]))
+        ob.update(buf)
+        states.append(ob.state.cpu().numpy().copy())
+    states = np.stack(states)
+
+    last_reset = np.full(n, -1)
+    for t in sorted(resets):
+        last_reset[resets[t]] = t
+    _, _, A, B = gim_matrices(dim, -0.3, 1.0)
+    for e in range(n):
+        if last_reset[e] < 0:  # never reset: bit-identical to the run without resets
+            assert np.array_equal(states[:, e], plain[:, e])
+            continue
+        s = last_reset[e]
+        # Before its (last) reset an env follows the plain run up to the earlier reset.
+        first = min(t for t in resets if resets[t][e])
+        assert np.array_equal(states[:first, e], plain[:first, e])
+        # After it: a fresh observer started on y_s, bit for bit, and the float64 reference.
+        sub = ys[s:, e : e + 1]
+        _, fresh = run_observer(sub, device, dim=dim, window=window, reset_mode=mode)
+        assert np.array_equal(states[s:, e], fresh[:, 0])
+        ref = reference_direct(sub.astype(np.float64), A, B, window, mode=mode)
+        size = term_size(sub.astype(np.float64), A, B, window)
+        assert np.all(np.abs(states[s:, e] - ref[:, 0]) <= tolerance(window, dim) * size[:, 0])
+
+
+# ------------------------------------------------------------------------------------------------
+# Torch reference, zero copy, graph capture
+
+
+def test_torch_reference_agrees(device):
+    rng = np.random.default_rng(5)
+    n, c, window, steps = 8, 45, 6, 14
+    ys = _random_obs(rng, steps, n, c)
+    _, states = run_observer(ys, device, window=window)
+    _, _, A, B = gim_matrices(10, -0.3, 1.0)
+    W = window_weights(A, B, window)
+    yp = _padded(ys, window - 1, "hold")
+    size = term_size(ys.astype(np.float64), A, B, window)
+    for t in range(steps):
+        hist = torch.from_numpy(np.ascontiguousarray(yp[t : t + window][::-1].transpose(1, 0, 2)))
+        hist.requires_grad_(True)
+        out = encode_history_torch(hist, W)
+        assert out.shape == (n, c * 10)
+        assert np.all(np.abs(out.detach().numpy() - states[t]) <= 2 * tolerance(window, 10) * size[t])
+    # Differentiable: d(sum of outputs)/d history[b, i, c] = sum_j W[j, i].
+    out.sum().backward()
+    expected = np.broadcast_to(W.sum(axis=0)[None, :, None], hist.shape)
+    np.testing.assert_allclose(hist.grad.numpy(), expected, rtol=1e-5)
+
+
+def test_state_is_zero_copy(device):
+    ob = GIMObserver(4, 3, dim=5, window=6, device=device)
+    view = ob.state
+    assert view.data_ptr() == ob._state.ptr
+    assert view.shape == (4, 15) and view.dtype == torch.float32
+    obs = torch.ones((4, 3), device=view.device)
+    ob.update(obs)
+    first = view.clone()
+    assert torch.count_nonzero(first) > 0
+    ob.update(2 * obs)
+    assert not torch.equal(view, first)  # the same view sees the new values
+    assert ob.state.data_ptr() == view.data_ptr()
+    np.testing.assert_array_equal(view.cpu().numpy(), ob._state.numpy())
+
+
+def test_update_in_cuda_graph(device):
+    if not wp.get_device(device).is_cuda:
+        pytest.skip("graph capture needs a CUDA device")
+    ys = _random_obs(np.random.default_rng(2), 12, 64, 45)
+    _, eager = run_observer(ys, device, window=6)
+    ob = GIMObserver(64, 45, window=6, device=device)
+    buf = torch.zeros((64, 45), device=wp.device_to_torch(ob.device))
+    with wp.ScopedCapture(device=ob.device) as cap:
+        ob.update(buf)
+    states = []
+    for t in range(12):
+        buf.copy_(torch.from_numpy(ys[t]))
+        wp.capture_launch(cap.graph)
+        states.append(ob.state.cpu().numpy().copy())
+    assert np.array_equal(np.stack(states), eager)
+
+
+# ------------------------------------------------------------------------------------------------
+# Bad arguments
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"dim": 0}, "dim"),
+        ({"dim": 2.5}, "dim"),
+        ({"eigenvalue": 0.0}, "eigenvalue"),
+        ({"eigenvalue": 0.3}, "eigenvalue"),
+        ({"window": 0}, "window"),
+        ({"window": -3}, "window"),
+        ({"reset_mode": "keep"}, "reset_mode"),
+        ({"num_envs": 0}, "num_envs"),
+        ({"num_channels": 0}, "num_channels"),
+        ({"dt": 0.0}, "dt"),
+    ],
+)
+def test_bad_constructor_arguments(device, kwargs, name):
+    args = {"num_envs": 2, "num_channels": 3, "device": device, **kwargs}
+    with pytest.raises(ValueError, match=name):
+        GIMObserver(**args)
+
+
+def test_bad_matrix_arguments():
+    with pytest.raises(ValueError, match="dim"):
+        gim_matrices(0)
+    with pytest.raises(ValueError, match="eigenvalue"):
+        gim_matrices(10, 0.1)
+    with pytest.raises(ValueError, match="window"):
+        window_weights(np.eye(2), np.ones(2), 0)
+
+
+def test_bad_update_and_reset_arguments(device):
+    ob = GIMObserver(2, 3, device=device)
+    tdev = wp.device_to_torch(ob.device)
+    with pytest.raises(ValueError, match=r"obs must have shape \(2, 3\)"):
+        ob.update(torch.zeros((3, 2), device=tdev))
+    with pytest.raises(ValueError, match="obs must have dtype"):
+        ob.update(torch.zeros((2, 3), dtype=torch.float64, device=tdev))
+    with pytest.raises(ValueError, match="obs must be contiguous"):
+        ob.update(torch.zeros((3, 2), device=tdev).T)
+    other = "meta" if tdev == "cpu" else "cpu"
+    with pytest.raises(ValueError, match="obs must be on the observer's device"):
+        ob.update(torch.zeros((2, 3), device=other))
+    with pytest.raises(ValueError, match="obs must have dtype"):
+        ob.update(wp.zeros((2, 3), dtype=wp.float64, device=ob.device))
+    with pytest.raises(ValueError, match=r"obs must be a torch\.Tensor or wp\.array"):
+        ob.update(np.zeros((2, 3), np.float32))
+    with pytest.raises(ValueError, match=r"mask must have shape \(2,\)"):
+        ob.reset(torch.zeros(3, dtype=torch.bool, device=tdev))
+    with pytest.raises(ValueError, match="mask must have dtype"):
+        ob.reset(torch.zeros(2, dtype=torch.float32, device=tdev))
