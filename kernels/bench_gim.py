@@ -1,0 +1,176 @@
+"""Benchmark: the GIM update against the history encodings the paper compares (Table IV).
+
+    python -m kernels.bench_gim [--device cpu|cuda] [--num-envs 4096 16384 65536]
+
+Per rollout step, for each num_envs:
+- GIM update (one Warp launch; on CUDA timed inside a captured graph of --graph-steps updates, and
+  eagerly, to show the launch overhead), with the effective bandwidth of the bytes it must move;
+- stacking a 6-step history for an MLP (HIMloco's torch.cat of the (N, 6*45) buffer per step).
+Per learning minibatch (PPO: 4096 envs * 24 steps / 4 minibatches by default), forward + backward:
+- a TCN encoder over a 50-step history (RMA-style adaptation module: per-step linear 45 -> 32,
+  three 1-D convolutions, linear -> 19), which must be recomputed on every minibatch;
+- an MLP encoder on the GIM state (450 -> 512 -> 256 -> 128 -> 19), computed once in the rollout;
+- the same MLP on the stacked 6 x 45 history (270 inputs), HIMloco's estimator.
+Figures on this CPU are for checking the script; the GPU figures are to be taken on an H100.
+"""
+
+import argparse
+import itertools
+import platform
+import time
+
+import torch
+import warp as wp
+
+from kernels.gim import GIMObserver
+
+NUM_CHANNELS = 45
+LATENT = 19  # HIMloco: 3 velocity + 16 latent
+
+
+def _sync(device: wp.Device) -> None:
+    wp.synchronize_device(device)
+    if device.is_cuda:
+        torch.cuda.synchronize(wp.device_to_torch(device))
+
+
+def _time(fn, device: wp.Device, iters: int, warmup: int = 3) -> float:
+    """Seconds per call of fn, synchronising only around the timed loop."""
+    for _ in range(warmup):
+        fn()
+    _sync(device)
+    t0 = time.perf_counter()
+    for _ in range(iters):
+        fn()
+    _sync(device)
+    return (time.perf_counter() - t0) / iters
+
+
+def bench_gim(num_envs: int, device: wp.Device, steps: int, dim: int, window: int) -> tuple[float, float]:
+    """(seconds per update in a graph or loop, seconds per eager update)."""
+    ob = GIMObserver(num_envs, NUM_CHANNELS, dim=dim, window=window, device=device)
+    obs = torch.randn((num_envs, NUM_CHANNELS), device=wp.device_to_torch(device))
+    eager = _time(lambda: ob.update(obs), device, steps, warmup=10)
+    if not device.is_cuda:
+        return eager, eager
+    with wp.ScopedCapture(device=device) as cap:
+        for _ in range(steps):
+            ob.update(obs)
+    graph = _time(lambda: wp.capture_launch(cap.graph), device, 10) / steps
+    return graph, eager
+
+
+def bench_stack(num_envs: int, device: wp.Device, steps: int, history: int = 6) -> float:
+    tdev = wp.device_to_torch(device)
+    obs = torch.randn((num_envs, NUM_CHANNELS), device=tdev)
+    buf = [torch.zeros((num_envs, history * NUM_CHANNELS), device=tdev)]
+
+    def step():
+        buf[0] = torch.cat((obs, buf[0][:, :-NUM_CHANNELS]), dim=-1)
+
+    return _time(step, device, steps, warmup=10)
+
+
+class TCNEncoder(torch.nn.Module):
+    """RMA's adaptation module shape: per-step embedding, 3 strided 1-D convolutions, linear head."""
+
+    def __init__(self, channels: int, history: int, out: int):
+        super().__init__()
+        self.embed = torch.nn.Sequential(torch.nn.Linear(channels, 32), torch.nn.ELU())
+        self.conv = torch.nn.Sequential(
+            torch.nn.Conv1d(32, 32, 8, stride=4),
+            torch.nn.ELU(),
+            torch.nn.Conv1d(32, 32, 5, stride=1),
+            torch.nn.ELU(),
+            torch.nn.Conv1d(32, 32, 5, stride=1),
+            torch.nn.ELU(),
+        )
+        with torch.no_grad():
+            n = self.conv(torch.zeros(1, 32, history)).numel()
+        self.head = torch.nn.Linear(n, out)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # x: (batch, history, channels)
+        h = self.embed(x).transpose(1, 2)
+        return self.head(self.conv(h).flatten(1))
+
+
+def _mlp(inputs: int, out: int) -> torch.nn.Module:
+    dims = [inputs, 512, 256, 128]
+    layers = []
+    for a, b in itertools.pairwise(dims):
+        layers += [torch.nn.Linear(a, b), torch.nn.ELU()]
+    return torch.nn.Sequential(*layers, torch.nn.Linear(dims[-1], out))
+
+
+def bench_learning(model: torch.nn.Module, x: torch.Tensor, device: wp.Device, iters: int) -> float:
+    def step():
+        model.zero_grad(set_to_none=True)
+        model(x).square().mean().backward()
+
+    return _time(step, device, iters)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument(
+        "--device", choices=["cpu", "cuda"], default="cuda" if torch.cuda.is_available() else "cpu"
+    )
+    p.add_argument("--num-envs", type=int, nargs="+", default=[4096, 16384, 65536])
+    p.add_argument("--graph-steps", type=int, default=100, help="updates per captured graph / timed loop")
+    p.add_argument("--minibatch", type=int, default=4096 * 24 // 4)
+    p.add_argument("--tcn-history", type=int, default=50)
+    p.add_argument("--learn-iters", type=int, default=20)
+    p.add_argument("--dim", type=int, default=10)
+    p.add_argument("--window", type=int, default=6)
+    args = p.parse_args()
+
+    wp.config.quiet = True
+    wp.init()
+    device = wp.get_device("cuda:0" if args.device == "cuda" else "cpu")
+    tdev = wp.device_to_torch(device)
+    name = torch.cuda.get_device_name(tdev) if device.is_cuda else (platform.processor() or "cpu")
+    print(f"device: {device} ({name}); warp {wp.__version__}; torch {torch.__version__}")
+    print(f"GIM: {NUM_CHANNELS} channels, dim {args.dim}, window {args.window}")
+    # Bytes the direct ring form must move per (env, channel) per step (see kernels/gim.py).
+    bytes_per = 4 * args.window + 4 * args.dim + 8
+
+    print()
+    print("per rollout step (us)")
+    print(f"{'num_envs':>9} | {'GIM update':>10} | {'GIM eager':>9} | {'GIM GB/s':>8} | {'stack 6x45':>10}")
+    for n in args.num_envs:
+        gim, eager = bench_gim(n, device, args.graph_steps, args.dim, args.window)
+        stack = bench_stack(n, device, args.graph_steps)
+        gbs = n * NUM_CHANNELS * bytes_per / gim / 1e9
+        print(f"{n:>9} | {gim * 1e6:>10.1f} | {eager * 1e6:>9.1f} | {gbs:>8.1f} | {stack * 1e6:>10.1f}")
+    if device.is_cuda:
+        print(
+            f"(GIM update: inside a CUDA graph of {args.graph_steps} updates; eager: one wp.launch per step)"
+        )
+
+    torch.manual_seed(0)
+    mb = args.minibatch
+    cases = [
+        (
+            f"TCN over {args.tcn_history} steps",
+            TCNEncoder(NUM_CHANNELS, args.tcn_history, LATENT),
+            torch.randn(mb, args.tcn_history, NUM_CHANNELS),
+        ),
+        (
+            "MLP on GIM state (450)",
+            _mlp(NUM_CHANNELS * args.dim, LATENT),
+            torch.randn(mb, NUM_CHANNELS * args.dim),
+        ),
+        ("MLP on stacked 6x45 (270)", _mlp(NUM_CHANNELS * 6, LATENT), torch.randn(mb, NUM_CHANNELS * 6)),
+    ]
+    print()
+    print(f"per learning minibatch of {mb} samples, forward + backward (ms)")
+    results = []
+    for label, model, x in cases:
+        model, x = model.to(tdev), x.to(tdev)
+        results.append(bench_learning(model, x, device, args.learn_iters))
+        print(f"{label:>27} | {results[-1] * 1e3:>9.2f}")
+    print(f"TCN / GIM-MLP: {results[0] / results[1]:.1f}x")
+
+
+if __name__ == "__main__":
+    main()
