@@ -391,3 +391,18 @@ def test_bad_update_and_reset_arguments(device):
         ob.reset(torch.zeros(3, dtype=torch.bool, device=tdev))
     with pytest.raises(ValueError, match="mask must have dtype"):
         ob.reset(torch.zeros(2, dtype=torch.float32, device=tdev))
+
+
+def test_warp_array_inputs(device):
+    """obs as a wp.array and the mask as a wp bool array behave like their torch counterparts."""
+    ys = _random_obs(np.random.default_rng(4), 6, 3, 2)
+    _, ref = run_observer(ys, device, dim=3, window=4)
+    ob = GIMObserver(3, 2, dim=3, window=4, device=device)
+    for t in range(6):
+        ob.update(wp.array(ys[t], dtype=wp.float32, device=ob.device))
+        assert np.array_equal(ob.state.cpu().numpy(), ref[t])
+    ob.reset(wp.array([False, True, False], dtype=wp.bool, device=ob.device))
+    ob.update(wp.array(ys[0], dtype=wp.float32, device=ob.device))
+    state = ob.state.cpu().numpy()
+    assert np.array_equal(state[1], ref[0][1])  # restarted on ys[0]
+    assert not np.array_equal(state[0], ref[0][0])
