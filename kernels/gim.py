@@ -139,14 +139,15 @@ def encode_history_torch(history: torch.Tensor, W: torch.Tensor | np.ndarray) ->
 # choice is by bytes per (env, channel) per step, float32, m = dim, T = window:
 #   direct + ring:      read o_t 4, T-1 old obs 4(T-1), control word 2;
 #                       write o_t into the ring 4, state 4m, control word 2       = 4T + 4m + 8
-#   direct + shift reg: as the ring, but moves the whole window each step:     = 8T + 4m
+#   direct + shift reg: no head, but moves the whole window each step:         = 8T + 4m - 4
 #   recursive (eta_T(t) = A eta_T(t-1) + B o_t - A^T B o_{t-T}, ring of obs):
 #                       read o_t, state, o_{t-T}; write state, ring, control     = 8m + 16
 #   recursive, GIM.md variant (running eta plus a ring of past eta):              ~ 16m + 8
-# For the paper's m = 10, T = 6 the ring is 72 B against 88 (shift) and 96 (recursive); the ring
-# stays cheapest for T < m + 2. The recursive forms also subtract two large, nearly equal terms in
-# float32 at every step, so their error drifts with the signal's magnitude, while the direct sum is
-# a fresh T-term dot product each step (error < (T+1) eps |W| |y|) and makes resets trivial.
+# For the paper's m = 10, T = 6 the ring is 72 B against 84 (shift) and 96 (recursive); the ring
+# beats the shift register for T > 3 and the recursion for T < m + 2. The recursive forms also
+# subtract two large, nearly equal terms in float32 at every step, so their error drifts with the
+# signal's magnitude, while the direct sum is a fresh T-term dot product each step (error below
+# (T+1) eps |W| |y|) and makes resets trivial.
 # Window None has no window, so it is the plain recursion eta(t) = A eta(t-1) + B o_t in place on
 # the state (read 4m + 4 + 2, write 4m).
 #
@@ -345,6 +346,7 @@ class GIMObserver:
     eta_T after the last ``update`` (convention in the module docstring). ``update`` and ``reset``
     are one launch each, never synchronise, and keep all per-step state in device arrays, so both
     can be captured in a CUDA graph (capture with the obs / mask buffers you will reuse).
+    Treat ``state`` as read-only: for window None it is also the recursion's memory.
     """
 
     def __init__(
