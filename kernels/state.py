@@ -168,9 +168,20 @@ def robot_state(
         dim=nworld,
         inputs=[foot_body, qpos, qvel, xpos, subtree_com, cvel],
         outputs=[
-            base_pos_out, base_lin_vel_out, base_ang_vel_out, projected_gravity_out, heading_out,
-            joint_pos_out, joint_vel_out, joint_vel_prev_out, foot_pos_out, foot_vel_out,
-            foot_contact_out, base_contact_out, leg_contact_out, nonfinite_out,
+            base_pos_out,
+            base_lin_vel_out,
+            base_ang_vel_out,
+            projected_gravity_out,
+            heading_out,
+            joint_pos_out,
+            joint_vel_out,
+            joint_vel_prev_out,
+            foot_pos_out,
+            foot_vel_out,
+            foot_contact_out,
+            base_contact_out,
+            leg_contact_out,
+            nonfinite_out,
         ],
     )
     wp.launch(
