@@ -167,7 +167,7 @@ def _is_multiple(a: float, q: float) -> bool:
 def column_types(config: GridConfig) -> list[str]:
     """Type name per column: legged_gym's rule, column j takes the first type whose cumulative
     proportion exceeds j / cols + 0.001 (so 20 columns give exact shares of 0.05)."""
-    props = _validated_proportions(config)
+    props = _validated_proportions(config, warn=False)
     names, cum = list(props), np.cumsum(list(props.values()))
     out = []
     for j in range(config.cols):
@@ -181,7 +181,7 @@ def column_types(config: GridConfig) -> list[str]:
     return out
 
 
-def _validated_proportions(config: GridConfig) -> dict[str, float]:
+def _validated_proportions(config: GridConfig, warn: bool = True) -> dict[str, float]:
     props = config.proportions
     allowed = ", ".join(TYPE_NAMES)
     unknown = [k for k in props if k not in TYPE_NAMES]
@@ -192,7 +192,7 @@ def _validated_proportions(config: GridConfig) -> dict[str, float]:
     total = sum(props.values())
     if total <= 0:
         raise _fail("proportions", "no positive value", "at least one value > 0")
-    if abs(total - 1.0) > 1e-6:
+    if warn and abs(total - 1.0) > 1e-6:
         warnings.warn(f"GridConfig.proportions sum to {total:g}, not 1: normalising", stacklevel=3)
     return {k: v / total for k, v in props.items() if v > 0}
 
