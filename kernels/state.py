@@ -34,13 +34,13 @@ def _compute_robot_state(
     cvel: wp.array2d(dtype=wp.spatial_vector),
     # out
     base_pos_out: wp.array(dtype=wp.vec3),
+    base_quat_out: wp.array(dtype=wp.quat),
     base_lin_vel_out: wp.array(dtype=wp.vec3),
     base_ang_vel_out: wp.array(dtype=wp.vec3),
     projected_gravity_out: wp.array(dtype=wp.vec3),
     heading_out: wp.array(dtype=float),
     joint_pos_out: wp.array2d(dtype=float),
     joint_vel_out: wp.array2d(dtype=float),
-    joint_vel_prev_out: wp.array2d(dtype=float),
     foot_pos_out: wp.array2d(dtype=wp.vec3),
     foot_vel_out: wp.array2d(dtype=wp.vec3),
     foot_contact_out: wp.array2d(dtype=int),
@@ -50,6 +50,7 @@ def _compute_robot_state(
 ):
     worldid = wp.tid()
     q = base_quat(qpos, worldid)
+    base_quat_out[worldid] = q
     base_pos_out[worldid] = wp.vec3(qpos[worldid, 0], qpos[worldid, 1], qpos[worldid, 2])
     v_world = wp.vec3(qvel[worldid, 0], qvel[worldid, 1], qvel[worldid, 2])
     base_lin_vel_out[worldid] = wp.quat_rotate_inv(q, v_world)
@@ -67,7 +68,6 @@ def _compute_robot_state(
 
     for j in range(joint_pos_out.shape[1]):
         joint_pos_out[worldid, j] = qpos[worldid, 7 + j]
-        joint_vel_prev_out[worldid, j] = joint_vel_out[worldid, j]
         joint_vel_out[worldid, j] = qvel[worldid, 6 + j]
 
     # cvel is the spatial velocity (angular; linear) about the root subtree's centre of mass.
@@ -116,24 +116,19 @@ def _accumulate_contacts(
 
 def robot_state(
     foot_body: wp.array,
-    geom_role: wp.array,
     qpos: wp.array,
     qvel: wp.array,
     xpos: wp.array,
     subtree_com: wp.array,
     cvel: wp.array,
-    nacon: wp.array,
-    contact_dist: wp.array,
-    contact_geom: wp.array,
-    contact_worldid: wp.array,
     base_pos_out: wp.array,
+    base_quat_out: wp.array,
     base_lin_vel_out: wp.array,
     base_ang_vel_out: wp.array,
     projected_gravity_out: wp.array,
     heading_out: wp.array,
     joint_pos_out: wp.array,
     joint_vel_out: wp.array,
-    joint_vel_prev_out: wp.array,
     foot_pos_out: wp.array,
     foot_vel_out: wp.array,
     foot_contact_out: wp.array,
@@ -141,41 +136,38 @@ def robot_state(
     leg_contact_out: wp.array,
     nonfinite_out: wp.array,
 ):
-    """Fill the per-world robot state from MuJoCo Warp data (two launches, no host sync).
+    """Fill the per-world robot state from MuJoCo Warp data, and clear the contact flags.
+
+    Safe to run twice per env step (after physics, and again after resets wrote qpos/qvel).
 
     Args:
       foot_body: (4,) body ids of the feet, policy leg order.
-      geom_role: (ngeom,) GEOM_ROLE_* of every geom (foot index, base, leg, or none).
       qpos, qvel: (nworld, nq), (nworld, nv) MuJoCo Warp state; a floating base first.
       xpos, subtree_com: (nworld, nbody) body positions and subtree centres of mass.
       cvel: (nworld, nbody) com-based spatial velocities.
-      nacon, contact_dist, contact_geom, contact_worldid: MuJoCo Warp's contact list.
       base_pos_out: (nworld,) base position, world frame.
+      base_quat_out: (nworld,) base orientation, Warp quaternion (x, y, z, w).
       base_lin_vel_out, base_ang_vel_out: (nworld,) base velocities in the base frame.
       projected_gravity_out: (nworld,) unit gravity direction in the base frame.
       heading_out: (nworld,) yaw of the base x axis in the world, rad.
       joint_pos_out, joint_vel_out: (nworld, 12) joint angles and velocities.
-      joint_vel_prev_out: (nworld, 12) receives the previous joint_vel_out (for joint accelerations).
       foot_pos_out, foot_vel_out: (nworld, 4) feet positions and velocities, world frame.
-      foot_contact_out: (nworld, 4) 1 where the foot touches the terrain.
-      base_contact_out: (nworld,) 1 where the base box touches the terrain.
-      leg_contact_out: (nworld,) number of thigh/calf contacts with the terrain.
+      foot_contact_out, base_contact_out, leg_contact_out: cleared (see contact_flags).
       nonfinite_out: (nworld,) 1 where qpos or qvel holds NaN or inf.
     """
-    nworld = qpos.shape[0]
     wp.launch(
         _compute_robot_state,
-        dim=nworld,
+        dim=qpos.shape[0],
         inputs=[foot_body, qpos, qvel, xpos, subtree_com, cvel],
         outputs=[
             base_pos_out,
+            base_quat_out,
             base_lin_vel_out,
             base_ang_vel_out,
             projected_gravity_out,
             heading_out,
             joint_pos_out,
             joint_vel_out,
-            joint_vel_prev_out,
             foot_pos_out,
             foot_vel_out,
             foot_contact_out,
@@ -184,6 +176,27 @@ def robot_state(
             nonfinite_out,
         ],
     )
+
+
+def contact_flags(
+    geom_role: wp.array,
+    nacon: wp.array,
+    contact_dist: wp.array,
+    contact_geom: wp.array,
+    contact_worldid: wp.array,
+    foot_contact_out: wp.array,
+    base_contact_out: wp.array,
+    leg_contact_out: wp.array,
+):
+    """Flag terrain contacts per world from MuJoCo Warp's contact list (after robot_state cleared them).
+
+    Args:
+      geom_role: (ngeom,) GEOM_ROLE_* of every geom (foot index, base, leg, or none).
+      nacon: (1,) number of contacts; contact_dist, contact_geom, contact_worldid: (naconmax,).
+      foot_contact_out: (nworld, 4) 1 where the foot touches the terrain.
+      base_contact_out: (nworld,) 1 where the base box touches the terrain.
+      leg_contact_out: (nworld,) number of thigh/calf contacts with the terrain.
+    """
     wp.launch(
         _accumulate_contacts,
         dim=contact_dist.shape[0],

@@ -1,0 +1,368 @@
+"""Configuration of the locomotion environment: nested dataclasses, one docstring per field.
+
+Defaults are the published HIMloco / legged_gym settings (docs/RECIPE.md) unless a field's docstring
+gives the reason for a deviation. `validate(cfg)` checks everything before any device work starts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+from assets import go2
+from terrains.grid import TYPE_NAMES, GridConfig
+
+
+@dataclass
+class SimConfig:
+    """MuJoCo Warp sizing and the robot's optional collision geoms."""
+
+    decimation: int = 4
+    """Physics steps (dt 0.005 s from the MJCF) per policy step: 50 Hz policy."""
+    nconmax: int = 24
+    """Contact slots per world. A Go2 on rough ground makes 4-8 (feet and, on stairs, some prisms
+    twice); 24 leaves room for falls. Overflow is detected and the affected envs reset."""
+    njmax: int = 160
+    """Constraint rows per world (a pyramidal contact of condim 3 takes 4, joint limits 1 each)."""
+    leg_collisions: bool = True
+    """Keep the thigh/calf capsules colliding with the terrain (they feed the collision penalty and
+    cost physics time). Switched off automatically when the collision reward weight is 0."""
+
+
+@dataclass
+class TerrainConfig:
+    """Which ground the robots walk on, and the terrain-level curriculum."""
+
+    kind: str = "grid"
+    """"grid" (the curriculum grid below) or "flat" (one flat heightfield tile)."""
+    grid: GridConfig = field(default_factory=GridConfig)
+    """The curriculum grid (rows = difficulty levels, columns = tile types)."""
+    curriculum: bool = True
+    """Move envs up/down the difficulty rows on reset (legged_gym's rule)."""
+    max_init_level: int = 5
+    """Start levels drawn from U{0..max_init_level} (clipped to the number of rows)."""
+    friction: float = 1.0
+    """Terrain geom friction; foot geoms have priority, so their randomised friction is used."""
+
+
+@dataclass
+class ControlConfig:
+    """PD control at the physics rate."""
+
+    action_scale: float = 0.25
+    """Radians of joint target per unit action."""
+    kp: float = go2.KP
+    """Nominal stiffness, N m / rad."""
+    kd: float = go2.KD
+    """Nominal damping, N m s / rad."""
+    clip_actions: float = 100.0
+    """Actions are clipped to +/- this before use."""
+
+
+@dataclass
+class CommandConfig:
+    """Velocity commands and their curriculum."""
+
+    resampling_time_s: float = 10.0
+    """Seconds between command resamples in training (also resampled at reset)."""
+    heading_command: bool = True
+    """Sample a heading and steer wz = clip(heading_stiffness * heading error, +/- wz_limit)."""
+    heading_stiffness: float = 0.5
+    """Gain of the heading controller, 1/s."""
+    wz_limit: float = 2.0
+    """Clip of the heading-mode yaw-rate command, rad/s."""
+    lin_vel_x: tuple[float, float] = (-1.0, 1.0)
+    """Base range of the forward command, m/s."""
+    lin_vel_y: tuple[float, float] = (-1.0, 1.0)
+    """Range of the lateral command, m/s."""
+    ang_vel_z: tuple[float, float] = (-1.0, 1.0)
+    """Range of the yaw-rate command when heading_command is off, rad/s."""
+    small_command_threshold: float = 0.2
+    """|cmd_xy| at or below this is set to zero (stand-still commands)."""
+    curriculum: bool = True
+    """Widen the forward range by `curriculum_step` when tracking is good (paper's rule)."""
+    curriculum_step: float = 0.2
+    """Widening per increase, m/s (HIMloco)."""
+    max_lin_vel_x: float = 2.0
+    """Upper bound of the widened forward range, m/s."""
+    curriculum_threshold: float = 0.8
+    """Widen only when the mean linear tracking reward exceeds this fraction of its maximum."""
+    curriculum_min_iterations: int = 200
+    """... and at least this many learning iterations have passed since the last increase."""
+    wide_fraction: float = 0.2
+    """Share of envs that sample the forward command from the widened range (HIMloco)."""
+
+
+@dataclass
+class ObservationConfig:
+    """Observation scales, noise, history and the GIM encoding."""
+
+    lin_vel_scale: float = 2.0
+    """Base linear velocity scale (critic and estimator targets)."""
+    ang_vel_scale: float = 0.25
+    """Base angular velocity scale."""
+    dof_pos_scale: float = 1.0
+    """Joint position (minus default) scale."""
+    dof_vel_scale: float = 0.05
+    """Joint velocity scale."""
+    command_scale: tuple[float, float, float] = (2.0, 2.0, 0.25)
+    """Scales of (vx, vy, wz) commands."""
+    height_scale: float = 5.0
+    """Scale of the critic's height scan, after clip(base_z - 0.5 - h, -1, 1)."""
+    force_scale: float = 0.1
+    """Scale of the disturbance force (N) in the critic's observation, so +/-30 N reads +/-3
+    (RECIPE gives no scale; unscaled forces would dwarf every other critic input)."""
+    add_noise: bool = True
+    """Add uniform noise to the actor observation (the critic sees the noiseless one)."""
+    noise_level: float = 1.0
+    """Multiplier of every noise amplitude."""
+    noise_ang_vel: float = 0.05
+    """Noise amplitude (after scaling) of the base angular velocity."""
+    noise_gravity: float = 0.05
+    """Noise amplitude of the projected gravity."""
+    noise_dof_pos: float = 0.01
+    """Noise amplitude of the joint positions."""
+    noise_dof_vel: float = 0.075
+    """Noise amplitude (after scaling) of the joint velocities."""
+    clip: float = 100.0
+    """Observations are clipped to +/- this."""
+    history_length: int = 6
+    """Steps in the stacked history (HIMloco's estimator input: 6 x 45 = 270, newest first)."""
+    gim_dim: int = 10
+    """GIM state dimension per channel (paper: 10)."""
+    gim_eigenvalue: float = -0.3
+    """Eigenvalue of F, per policy step (paper: -0.3)."""
+    gim_window: int | None = 6
+    """Finite window T in policy steps (paper: 6); None = infinite-horizon GIM."""
+    gim_reset_mode: str = "hold"
+    """"hold" (as if the first observation had been held) or "zero" (empty history)."""
+
+
+@dataclass
+class RewardConfig:
+    """Reward weights (each multiplied by the policy dt) and their parameters."""
+
+    weights: dict[str, float] = field(
+        default_factory=lambda: {
+            "tracking_lin_vel": 1.0,
+            "tracking_ang_vel": 0.5,
+            "lin_vel_z": -2.0,
+            "ang_vel_xy": -0.05,
+            "orientation": -0.2,
+            "dof_acc": -2.5e-7,
+            "joint_power": -2e-5,
+            "base_height": -1.0,
+            "foot_clearance": -0.01,
+            "action_rate": -0.01,
+            "smoothness": -0.01,
+            "collision": -1.0,
+            "dof_pos_limits": -10.0,
+        }
+    )
+    """Weight per term (kernels.rewards.REWARD_TERMS); 0 skips the term. collision and
+    dof_pos_limits are the usual Go2 additions (unitree_rl_gym values)."""
+    tracking_sigma: float = 0.25
+    """Width of the exponential tracking kernels."""
+    base_height_target: float = go2.NOMINAL_BASE_HEIGHT
+    """Target base height above the terrain: the Go2 model's measured standing height under the
+    PD law (0.265 m; Go1's 0.30 would ask for straight legs)."""
+    clearance_target: float = -0.18
+    """Target foot height in the base frame while swinging: 8 cm above the Go2's stance
+    (-0.245 m), the same lift as HIMloco's -0.20 m on the taller Go1."""
+    soft_dof_pos_limit: float = 0.9
+    """Fraction of each joint's range inside which no limit penalty applies."""
+
+
+@dataclass
+class DomainRandConfig:
+    """Randomisation of the robot and disturbances (paper Section V, HIMloco)."""
+
+    friction: tuple[float, float] = (0.2, 1.25)
+    """Per-env friction of the robot's geoms (sampled once at start-up, as legged_gym)."""
+    payload: tuple[float, float] = (-1.0, 2.0)
+    """Per-env mass added to the base, kg (start-up)."""
+    com_offset: tuple[float, float] = (-0.05, 0.05)
+    """Per-env offset of the base centre of mass, per axis, m (start-up)."""
+    kp_factor: tuple[float, float] = (0.9, 1.1)
+    """Per-env, per-joint factor on Kp (resampled at each reset)."""
+    kd_factor: tuple[float, float] = (0.9, 1.1)
+    """Per-env, per-joint factor on Kd (reset)."""
+    motor_strength: tuple[float, float] = (0.9, 1.1)
+    """Per-env, per-joint factor on the PD torque (reset)."""
+    max_delay_substeps: int = 3
+    """Action delay drawn from U{0..max} physics substeps (reset)."""
+    push_interval_s: float = 16.0
+    """Seconds between velocity pushes (per env, from its episode start); 0 disables pushes."""
+    push_max_vel: float = 1.0
+    """Pushes set the base xy velocity to U(-max, max) m/s per axis."""
+    force_max: float = 30.0
+    """Continuous disturbance force on the base, U(-max, max) N per axis; 0 disables it."""
+    force_interval_steps: int = 8
+    """Policy steps between resamples of the disturbance force."""
+
+
+@dataclass
+class InitConfig:
+    """How an episode starts."""
+
+    joint_pos_scale: tuple[float, float] = (0.5, 1.5)
+    """Initial joint angles = q0 x U(range) (legged_gym), clipped to the joint limits."""
+    xy_range: float = 1.0
+    """Base spawned at the tile origin + U(-range, range) m in x and y."""
+    random_yaw: bool = True
+    """Spawn with a random heading (legged_gym spawns facing +x; heading commands make any yaw
+    equally likely later, so this only removes a start-of-episode bias)."""
+    vel_range: float = 0.5
+    """Initial base linear and angular velocities U(-range, range) per axis."""
+    spawn_clearance: float = 0.02
+    """Extra height above go2.SPAWN_HEIGHT + the terrain at the spawn point, m."""
+    random_episode_start: bool = True
+    """Draw the first episode's elapsed length from U{0..max}, so resets spread out over time."""
+
+
+@dataclass
+class TerminationConfig:
+    """When an episode ends early."""
+
+    base_contact: bool = True
+    """Terminate when the base box touches the terrain."""
+    max_tilt: float = 1.0
+    """Terminate when the base tilts more than this (rad) from upright."""
+
+
+@dataclass
+class EnvConfig:
+    """The Go2 locomotion environment."""
+
+    num_envs: int = 4096
+    """Number of parallel robots (MuJoCo Warp worlds)."""
+    seed: int = 1
+    """Seed of terrain layout (added to the grid's own), start-up randomisation and every per-step draw."""
+    episode_length_s: float = 20.0
+    """Episode time limit, seconds (1000 policy steps at 50 Hz)."""
+    eval_mode: bool = False
+    """Evaluation: no curriculum updates, no randomised episode starts; commands resampled every
+    `eval_command_interval` steps from the given ranges, heading mode off."""
+    eval_command_interval: int = 25
+    """Policy steps between command resamples in evaluation mode (paper: 25 = 0.5 s)."""
+    sim: SimConfig = field(default_factory=SimConfig)
+    terrain: TerrainConfig = field(default_factory=TerrainConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)
+    commands: CommandConfig = field(default_factory=CommandConfig)
+    observations: ObservationConfig = field(default_factory=ObservationConfig)
+    rewards: RewardConfig = field(default_factory=RewardConfig)
+    domain_rand: DomainRandConfig = field(default_factory=DomainRandConfig)
+    init: InitConfig = field(default_factory=InitConfig)
+    termination: TerminationConfig = field(default_factory=TerminationConfig)
+
+
+def _fail(name: str, value, allowed: str) -> ValueError:
+    return ValueError(f"EnvConfig.{name} = {value!r} is invalid: allowed {allowed}")
+
+
+def _check_range(name: str, value: tuple[float, float], low_bound: float | None = None) -> None:
+    if len(value) != 2 or not all(math.isfinite(v) for v in value) or value[0] > value[1]:
+        raise _fail(name, value, "a (low, high) pair of finite numbers with low <= high")
+    if low_bound is not None and value[0] < low_bound:
+        raise _fail(name, value, f"a (low, high) pair with low >= {low_bound}")
+
+
+def validate(cfg: EnvConfig) -> None:
+    """Raise ValueError naming the first invalid field and its allowed values."""
+    from kernels.rewards import REWARD_TERMS
+    from terrains.grid import validate as validate_grid
+
+    if cfg.num_envs < 1:
+        raise _fail("num_envs", cfg.num_envs, "an integer >= 1")
+    if not cfg.episode_length_s > 0:
+        raise _fail("episode_length_s", cfg.episode_length_s, "a positive number of seconds")
+    if cfg.eval_command_interval < 1:
+        raise _fail("eval_command_interval", cfg.eval_command_interval, "an integer >= 1")
+    if cfg.sim.decimation < 1:
+        raise _fail("sim.decimation", cfg.sim.decimation, "an integer >= 1")
+    if cfg.sim.nconmax < 4:
+        raise _fail("sim.nconmax", cfg.sim.nconmax, "an integer >= 4 (one contact per foot)")
+    if cfg.sim.njmax < 16:
+        raise _fail("sim.njmax", cfg.sim.njmax, "an integer >= 16 (4 pyramidal foot contacts)")
+    if cfg.terrain.kind not in ("grid", "flat"):
+        raise _fail("terrain.kind", cfg.terrain.kind, "'grid' or 'flat'")
+    for name in cfg.terrain.grid.proportions:
+        if name not in TYPE_NAMES:
+            raise _fail("terrain.grid.proportions", name, f"tile types {TYPE_NAMES}")
+    validate_grid(cfg.terrain.grid)
+    if cfg.terrain.max_init_level < 0:
+        raise _fail("terrain.max_init_level", cfg.terrain.max_init_level, "an integer >= 0")
+    if cfg.control.action_scale <= 0:
+        raise _fail("control.action_scale", cfg.control.action_scale, "a positive number")
+    if cfg.control.kp < 0 or cfg.control.kd < 0:
+        raise _fail("control.kp/kd", (cfg.control.kp, cfg.control.kd), "non-negative gains")
+    if cfg.control.clip_actions <= 0:
+        raise _fail("control.clip_actions", cfg.control.clip_actions, "a positive number")
+    c = cfg.commands
+    for name in ("lin_vel_x", "lin_vel_y", "ang_vel_z"):
+        _check_range(f"commands.{name}", getattr(c, name))
+    if c.resampling_time_s <= 0:
+        raise _fail("commands.resampling_time_s", c.resampling_time_s, "a positive number of seconds")
+    if c.max_lin_vel_x < max(abs(c.lin_vel_x[0]), abs(c.lin_vel_x[1])):
+        raise _fail("commands.max_lin_vel_x", c.max_lin_vel_x, ">= the base lin_vel_x range")
+    if not 0.0 <= c.wide_fraction <= 1.0:
+        raise _fail("commands.wide_fraction", c.wide_fraction, "a fraction in [0, 1]")
+    o = cfg.observations
+    for name in ("lin_vel_scale", "ang_vel_scale", "dof_pos_scale", "dof_vel_scale", "height_scale",
+                 "force_scale", "noise_level", "noise_ang_vel", "noise_gravity", "noise_dof_pos",
+                 "noise_dof_vel", "clip"):
+        if getattr(o, name) < 0:
+            raise _fail(f"observations.{name}", getattr(o, name), "a non-negative number")
+    if o.history_length < 1:
+        raise _fail("observations.history_length", o.history_length, "an integer >= 1")
+    if o.gim_dim < 1:
+        raise _fail("observations.gim_dim", o.gim_dim, "an integer >= 1")
+    if not o.gim_eigenvalue < 0:
+        raise _fail("observations.gim_eigenvalue", o.gim_eigenvalue, "a negative number")
+    if o.gim_window is not None and o.gim_window < 1:
+        raise _fail("observations.gim_window", o.gim_window, "None or an integer >= 1")
+    if o.gim_reset_mode not in ("hold", "zero"):
+        raise _fail("observations.gim_reset_mode", o.gim_reset_mode, "'hold' or 'zero'")
+    for name in cfg.rewards.weights:
+        if name not in REWARD_TERMS:
+            raise _fail("rewards.weights", name, f"reward terms {REWARD_TERMS}")
+    if cfg.rewards.tracking_sigma <= 0:
+        raise _fail("rewards.tracking_sigma", cfg.rewards.tracking_sigma, "a positive number")
+    if not 0 < cfg.rewards.soft_dof_pos_limit <= 1:
+        raise _fail("rewards.soft_dof_pos_limit", cfg.rewards.soft_dof_pos_limit, "a fraction in (0, 1]")
+    r = cfg.domain_rand
+    _check_range("domain_rand.friction", r.friction, 0.0)
+    _check_range("domain_rand.payload", r.payload)
+    _check_range("domain_rand.com_offset", r.com_offset)
+    for name in ("kp_factor", "kd_factor", "motor_strength"):
+        _check_range(f"domain_rand.{name}", getattr(r, name), 0.0)
+    if r.max_delay_substeps < 0 or r.max_delay_substeps > cfg.sim.decimation:
+        raise _fail("domain_rand.max_delay_substeps", r.max_delay_substeps,
+                    f"an integer in [0, sim.decimation={cfg.sim.decimation}]")
+    for name in ("push_interval_s", "push_max_vel", "force_max"):
+        if getattr(r, name) < 0:
+            raise _fail(f"domain_rand.{name}", getattr(r, name), "a non-negative number")
+    if r.force_interval_steps < 1:
+        raise _fail("domain_rand.force_interval_steps", r.force_interval_steps, "an integer >= 1")
+    _check_range("init.joint_pos_scale", cfg.init.joint_pos_scale, 0.0)
+    for name in ("xy_range", "vel_range", "spawn_clearance"):
+        if getattr(cfg.init, name) < 0:
+            raise _fail(f"init.{name}", getattr(cfg.init, name), "a non-negative number")
+    if not 0 < cfg.termination.max_tilt <= math.pi:
+        raise _fail("termination.max_tilt", cfg.termination.max_tilt, "an angle in (0, pi] rad")
+
+
+def replace(cfg, **changes):
+    """dataclasses.replace for nested configs: replace(cfg, **{"sim.decimation": 2})."""
+    top: dict = {}
+    nested: dict[str, dict] = {}
+    for key, value in changes.items():
+        head, _, rest = key.partition(".")
+        if rest:
+            nested.setdefault(head, {})[rest] = value
+        else:
+            top[head] = value
+    for head, sub in nested.items():
+        top[head] = replace(getattr(cfg, head), **sub)
+    return dataclasses.replace(cfg, **top)

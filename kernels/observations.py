@@ -1,0 +1,327 @@
+"""Observations: the actor's one-step vector, the critic's privileged vector with its height scan,
+the stacked history and the estimator's next-step targets.
+
+Actor o_t (45, docs/RECIPE.md):  [cmd * cmd_scale (3), ang_vel * 0.25 (3), gravity (3),
+    (q - q0) * 1 (12), qd * 0.05 (12), previous action (12)] + uniform noise, clipped.
+Critic (238):  noiseless o_t (45), lin_vel * 2 (3), disturbance force * force_scale (3),
+    height scan (187) = clip(base_z - 0.5 - h, -1, 1) * 5 at a 17 x 11 grid (x in [-0.8, 0.8],
+    y in [-0.5, 0.5], 0.1 m apart) turned by the base yaw only.
+Estimator target (45): noiseless o_t without the command (42), lin_vel * 2 (3): the next-step
+    vector HIMloco's target encoder and velocity head regress onto.
+"""
+
+import numpy as np
+import warp as wp
+
+from kernels.heightfield import hfield_height
+from kernels.random import STREAM_NOISE, env_rng
+
+NUM_ACTOR_OBS = 45
+NUM_SCAN_POINTS = 187
+NUM_CRITIC_OBS = NUM_ACTOR_OBS + 3 + 3 + NUM_SCAN_POINTS
+NUM_ESTIMATOR_TARGET = NUM_ACTOR_OBS
+
+
+def scan_offsets() -> np.ndarray:
+    """(187, 2) base-yaw-frame xy offsets of the height scan, x-major (legged_gym's grid)."""
+    xs = np.linspace(-0.8, 0.8, 17)
+    ys = np.linspace(-0.5, 0.5, 11)
+    return np.stack(np.meshgrid(xs, ys, indexing="ij"), axis=-1).reshape(-1, 2).astype(np.float32)
+
+
+@wp.struct
+class ObsScales:
+    """Scales and noise amplitudes of the actor observation (noise after scaling)."""
+
+    command: wp.vec3
+    ang_vel: float
+    dof_pos: float
+    dof_vel: float
+    lin_vel: float
+    force: float
+    height: float
+    noise_ang_vel: float
+    noise_gravity: float
+    noise_dof_pos: float
+    noise_dof_vel: float
+    clip: float
+
+
+@wp.struct
+class HeightField:
+    """One MuJoCo heightfield geom, as kernels.heightfield.hfield_height reads it."""
+
+    data: wp.array(dtype=float)
+    adr: int
+    nrow: int
+    ncol: int
+    size: wp.vec4
+    pos: wp.vec3
+
+
+@wp.kernel
+def _sample_terrain_heights(
+    # in
+    hfield: HeightField,
+    offsets: wp.array(dtype=wp.vec2),
+    base_pos: wp.array(dtype=wp.vec3),
+    heading: wp.array(dtype=float),
+    # out
+    heights_out: wp.array2d(dtype=float),
+):
+    worldid, i = wp.tid()
+    p = base_pos[worldid]
+    x = p[0]
+    y = p[1]
+    if i < offsets.shape[0]:  # the last column is the point under the base itself
+        o = offsets[i]
+        c = wp.cos(heading[worldid])
+        s = wp.sin(heading[worldid])
+        x += c * o[0] - s * o[1]
+        y += s * o[0] + c * o[1]
+    heights_out[worldid, i] = hfield_height(
+        hfield.data, hfield.adr, hfield.nrow, hfield.ncol, hfield.size, hfield.pos, x, y
+    )
+
+
+@wp.kernel
+def _compute_observations(
+    # in
+    seed: int,
+    step: wp.array(dtype=int),
+    add_noise: int,
+    scales: ObsScales,
+    default_qpos: wp.array(dtype=float),
+    command: wp.array(dtype=wp.vec3),
+    base_pos: wp.array(dtype=wp.vec3),
+    base_lin_vel: wp.array(dtype=wp.vec3),
+    base_ang_vel: wp.array(dtype=wp.vec3),
+    projected_gravity: wp.array(dtype=wp.vec3),
+    joint_pos: wp.array2d(dtype=float),
+    joint_vel: wp.array2d(dtype=float),
+    action: wp.array2d(dtype=float),
+    force: wp.array(dtype=wp.vec3),
+    heights: wp.array2d(dtype=float),
+    # out
+    actor_out: wp.array2d(dtype=float),
+    critic_out: wp.array2d(dtype=float),
+):
+    worldid = wp.tid()
+    rng = env_rng(seed, STREAM_NOISE, step[0], worldid)
+    lim = scales.clip
+    cmd = command[worldid]
+    w = base_ang_vel[worldid]
+    g = projected_gravity[worldid]
+    for k in range(3):
+        v = cmd[k] * scales.command[k]
+        critic_out[worldid, k] = wp.clamp(v, -lim, lim)
+        actor_out[worldid, k] = wp.clamp(v, -lim, lim)
+        v = w[k] * scales.ang_vel
+        critic_out[worldid, 3 + k] = wp.clamp(v, -lim, lim)
+        if add_noise:
+            v += (2.0 * wp.randf(rng) - 1.0) * scales.noise_ang_vel
+        actor_out[worldid, 3 + k] = wp.clamp(v, -lim, lim)
+        v = g[k]
+        critic_out[worldid, 6 + k] = wp.clamp(v, -lim, lim)
+        if add_noise:
+            v += (2.0 * wp.randf(rng) - 1.0) * scales.noise_gravity
+        actor_out[worldid, 6 + k] = wp.clamp(v, -lim, lim)
+    for j in range(12):
+        v = (joint_pos[worldid, j] - default_qpos[j]) * scales.dof_pos
+        critic_out[worldid, 9 + j] = wp.clamp(v, -lim, lim)
+        if add_noise:
+            v += (2.0 * wp.randf(rng) - 1.0) * scales.noise_dof_pos
+        actor_out[worldid, 9 + j] = wp.clamp(v, -lim, lim)
+        v = joint_vel[worldid, j] * scales.dof_vel
+        critic_out[worldid, 21 + j] = wp.clamp(v, -lim, lim)
+        if add_noise:
+            v += (2.0 * wp.randf(rng) - 1.0) * scales.noise_dof_vel
+        actor_out[worldid, 21 + j] = wp.clamp(v, -lim, lim)
+        v = action[worldid, j]
+        critic_out[worldid, 33 + j] = wp.clamp(v, -lim, lim)
+        actor_out[worldid, 33 + j] = wp.clamp(v, -lim, lim)
+    u = base_lin_vel[worldid]
+    f = force[worldid]
+    for k in range(3):
+        critic_out[worldid, 45 + k] = wp.clamp(u[k] * scales.lin_vel, -lim, lim)
+        critic_out[worldid, 48 + k] = wp.clamp(f[k] * scales.force, -lim, lim)
+    base_z = base_pos[worldid][2]
+    for i in range(critic_out.shape[1] - 51):
+        h = wp.clamp(base_z - 0.5 - heights[worldid, i], -1.0, 1.0) * scales.height
+        critic_out[worldid, 51 + i] = h
+
+
+@wp.kernel
+def _compute_estimator_target(
+    # in
+    scales: ObsScales,
+    default_qpos: wp.array(dtype=float),
+    base_lin_vel: wp.array(dtype=wp.vec3),
+    base_ang_vel: wp.array(dtype=wp.vec3),
+    projected_gravity: wp.array(dtype=wp.vec3),
+    joint_pos: wp.array2d(dtype=float),
+    joint_vel: wp.array2d(dtype=float),
+    action: wp.array2d(dtype=float),
+    # out
+    target_out: wp.array2d(dtype=float),
+):
+    worldid = wp.tid()
+    lim = scales.clip
+    w = base_ang_vel[worldid]
+    g = projected_gravity[worldid]
+    u = base_lin_vel[worldid]
+    for k in range(3):
+        target_out[worldid, k] = wp.clamp(w[k] * scales.ang_vel, -lim, lim)
+        target_out[worldid, 3 + k] = wp.clamp(g[k], -lim, lim)
+        target_out[worldid, 42 + k] = wp.clamp(u[k] * scales.lin_vel, -lim, lim)
+    for j in range(12):
+        target_out[worldid, 6 + j] = wp.clamp(
+            (joint_pos[worldid, j] - default_qpos[j]) * scales.dof_pos, -lim, lim
+        )
+        target_out[worldid, 18 + j] = wp.clamp(joint_vel[worldid, j] * scales.dof_vel, -lim, lim)
+        target_out[worldid, 30 + j] = wp.clamp(action[worldid, j], -lim, lim)
+
+
+@wp.kernel
+def _update_history(
+    # in
+    obs: wp.array2d(dtype=float),
+    just_reset: wp.array(dtype=int),
+    # out
+    history_out: wp.array2d(dtype=float),
+):
+    worldid, c = wp.tid()
+    nobs = obs.shape[1]
+    length = history_out.shape[1] // nobs
+    y = obs[worldid, c]
+    if just_reset[worldid]:
+        for i in range(length):
+            history_out[worldid, i * nobs + c] = y
+        return
+    for ii in range(length - 1):
+        i = length - 1 - ii
+        history_out[worldid, i * nobs + c] = history_out[worldid, (i - 1) * nobs + c]
+    history_out[worldid, c] = y
+
+
+def terrain_heights(
+    hfield: HeightField,
+    offsets: wp.array,
+    base_pos: wp.array,
+    heading: wp.array,
+    heights_out: wp.array,
+):
+    """Terrain z under each env's scan points and under its base.
+
+    Args:
+      hfield: the terrain heightfield.
+      offsets: (npoint,) wp.vec2 scan offsets in the base-yaw frame (scan_offsets()).
+      base_pos: (nworld,) base positions; heading: (nworld,) base yaw.
+      heights_out: (nworld, npoint + 1) world z; column npoint is the height under the base. With
+        npoint = 0 only the height under the base is computed.
+    """
+    wp.launch(
+        _sample_terrain_heights,
+        dim=heights_out.shape,
+        inputs=[hfield, offsets, base_pos, heading],
+        outputs=[heights_out],
+    )
+
+
+def observations(
+    seed: int,
+    step: wp.array,
+    add_noise: bool,
+    scales: ObsScales,
+    default_qpos: wp.array,
+    command: wp.array,
+    base_pos: wp.array,
+    base_lin_vel: wp.array,
+    base_ang_vel: wp.array,
+    projected_gravity: wp.array,
+    joint_pos: wp.array,
+    joint_vel: wp.array,
+    action: wp.array,
+    force: wp.array,
+    heights: wp.array,
+    actor_out: wp.array,
+    critic_out: wp.array,
+):
+    """Write the actor (noisy) and critic (noiseless, privileged) observations.
+
+    Args:
+      seed: run seed; step: (1,) env-step counter (noise draws differ per step).
+      add_noise: add the actor's uniform noise.
+      scales: ObsScales.
+      default_qpos: (12,) q0.
+      command: (nworld,) (vx, vy, wz).
+      base_pos, base_lin_vel, base_ang_vel, projected_gravity: (nworld,) vec3 (kernels.state).
+      joint_pos, joint_vel: (nworld, 12).
+      action: (nworld, 12) the action applied in the step just simulated.
+      force: (nworld,) disturbance force on the base, N.
+      heights: (nworld, 188) terrain_heights() output (the first 187 columns are the scan).
+      actor_out: (nworld, 45).
+      critic_out: (nworld, 238).
+    """
+    wp.launch(
+        _compute_observations,
+        dim=actor_out.shape[0],
+        inputs=[
+            seed,
+            step,
+            int(add_noise),
+            scales,
+            default_qpos,
+            command,
+            base_pos,
+            base_lin_vel,
+            base_ang_vel,
+            projected_gravity,
+            joint_pos,
+            joint_vel,
+            action,
+            force,
+            heights,
+        ],
+        outputs=[actor_out, critic_out],
+    )
+
+
+def estimator_target(
+    scales: ObsScales,
+    default_qpos: wp.array,
+    base_lin_vel: wp.array,
+    base_ang_vel: wp.array,
+    projected_gravity: wp.array,
+    joint_pos: wp.array,
+    joint_vel: wp.array,
+    action: wp.array,
+    target_out: wp.array,
+):
+    """Write the estimator's next-step target (nworld, 45) from the current (pre-reset) state.
+
+    Layout: noiseless o_t[3:45] (ang_vel, gravity, q - q0, qd, action: 42), lin_vel * scale (3).
+    """
+    wp.launch(
+        _compute_estimator_target,
+        dim=target_out.shape[0],
+        inputs=[
+            scales,
+            default_qpos,
+            base_lin_vel,
+            base_ang_vel,
+            projected_gravity,
+            joint_pos,
+            joint_vel,
+            action,
+        ],
+        outputs=[target_out],
+    )
+
+
+def update_history(obs: wp.array, just_reset: wp.array, history_out: wp.array):
+    """Push obs (nworld, 45) into the stacked history (nworld, L * 45), newest first.
+
+    Envs with just_reset (nworld,) set fill every slot with obs (as the GIM "hold" reset does).
+    """
+    wp.launch(_update_history, dim=obs.shape, inputs=[obs, just_reset], outputs=[history_out])
