@@ -309,9 +309,20 @@ def validate(cfg: EnvConfig) -> None:
     if not 0.0 <= c.wide_fraction <= 1.0:
         raise _fail("commands.wide_fraction", c.wide_fraction, "a fraction in [0, 1]")
     o = cfg.observations
-    for name in ("lin_vel_scale", "ang_vel_scale", "dof_pos_scale", "dof_vel_scale", "height_scale",
-                 "force_scale", "noise_level", "noise_ang_vel", "noise_gravity", "noise_dof_pos",
-                 "noise_dof_vel", "clip"):
+    for name in (
+        "lin_vel_scale",
+        "ang_vel_scale",
+        "dof_pos_scale",
+        "dof_vel_scale",
+        "height_scale",
+        "force_scale",
+        "noise_level",
+        "noise_ang_vel",
+        "noise_gravity",
+        "noise_dof_pos",
+        "noise_dof_vel",
+        "clip",
+    ):
         if getattr(o, name) < 0:
             raise _fail(f"observations.{name}", getattr(o, name), "a non-negative number")
     if o.history_length < 1:
@@ -338,8 +349,11 @@ def validate(cfg: EnvConfig) -> None:
     for name in ("kp_factor", "kd_factor", "motor_strength"):
         _check_range(f"domain_rand.{name}", getattr(r, name), 0.0)
     if r.max_delay_substeps < 0 or r.max_delay_substeps > cfg.sim.decimation:
-        raise _fail("domain_rand.max_delay_substeps", r.max_delay_substeps,
-                    f"an integer in [0, sim.decimation={cfg.sim.decimation}]")
+        raise _fail(
+            "domain_rand.max_delay_substeps",
+            r.max_delay_substeps,
+            f"an integer in [0, sim.decimation={cfg.sim.decimation}]",
+        )
     for name in ("push_interval_s", "push_max_vel", "force_max"):
         if getattr(r, name) < 0:
             raise _fail(f"domain_rand.{name}", getattr(r, name), "a non-negative number")

@@ -97,6 +97,16 @@ def _record_term(
     return r
 
 
+@wp.func
+def _count_bits(bits: int) -> int:
+    n = int(0)
+    b = bits
+    while b != 0:
+        n += b & 1
+        b = b >> 1
+    return n
+
+
 @wp.kernel
 def _compute_rewards(
     # in
@@ -212,7 +222,9 @@ def _compute_rewards(
 
     s = scales[_COLLISION]
     if s != 0.0:
-        total += _record_term(s, float(leg_contact[worldid]), worldid, _COLLISION, episode_sums_out)
+        total += _record_term(
+            s, float(_count_bits(leg_contact[worldid])), worldid, _COLLISION, episode_sums_out
+        )
 
     s = scales[_DOF_POS_LIMITS]
     if s != 0.0:
@@ -272,7 +284,8 @@ def compute_rewards(
       joint_vel_prev: (nworld, njoint) joint velocities one policy step earlier.
       joint_torque: (nworld, njoint) applied joint torques.
       foot_pos, foot_vel: (nworld, 4) feet positions and velocities, world frame.
-      leg_contact: (nworld,) number of thigh/calf contacts with the terrain.
+      leg_contact: (nworld,) bitmask of thigh/calf geoms touching the terrain (kernels.state);
+        the collision term counts the set bits.
       action, action_prev, action_prev2: (nworld, njoint) policy actions at t, t-1, t-2.
       reward_out: (nworld,) overwritten with sum_i scales[i] * term_i (not clipped).
       episode_sums_out: (nworld, NUM_TERMS) accumulates scales[i] * term_i; the env zeroes a row

@@ -14,7 +14,8 @@ import warp as wp
 GEOM_ROLE_NONE = wp.constant(-1)
 GEOM_ROLE_BASE = wp.constant(4)
 GEOM_ROLE_LEG = wp.constant(5)
-"""Contact roles of robot geoms: 0..3 = foot index, 4 = base, 5 = thigh/calf, -1 = not tracked."""
+"""Contact roles of robot geoms: 0..3 = foot index, 4 = base, 5 + k = k-th thigh/calf geom (k < 8),
+-1 = not tracked."""
 
 
 @wp.func
@@ -110,8 +111,9 @@ def _accumulate_contacts(
         foot_contact_out[worldid, role] = 1
     elif role == GEOM_ROLE_BASE:
         base_contact_out[worldid] = 1
-    elif role == GEOM_ROLE_LEG:
-        wp.atomic_add(leg_contact_out, worldid, 1)
+    elif role >= GEOM_ROLE_LEG:
+        # A bit per leg geom: a calf touching at two points counts once (legged_gym counts bodies).
+        wp.atomic_or(leg_contact_out, worldid, 1 << (role - GEOM_ROLE_LEG))
 
 
 def robot_state(
@@ -195,7 +197,7 @@ def contact_flags(
       nacon: (1,) number of contacts; contact_dist, contact_geom, contact_worldid: (naconmax,).
       foot_contact_out: (nworld, 4) 1 where the foot touches the terrain.
       base_contact_out: (nworld,) 1 where the base box touches the terrain.
-      leg_contact_out: (nworld,) number of thigh/calf contacts with the terrain.
+      leg_contact_out: (nworld,) bitmask of the thigh/calf geoms touching the terrain.
     """
     wp.launch(
         _accumulate_contacts,

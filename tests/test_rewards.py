@@ -89,7 +89,7 @@ def _random_state(rng: np.random.Generator, n: int = N) -> dict[str, np.ndarray]
         "joint_torque": rng.uniform(-45, 45, (n, NJ)).astype(f),
         "foot_pos": (base_pos[:, None, :] + np.einsum("nij,nfj->nfi", rot, feet_body)).astype(f),
         "foot_vel": rng.uniform(-2, 2, (n, 4, 3)).astype(f),
-        "leg_contact": rng.integers(0, 5, n).astype(np.int32),
+        "leg_contact": (rng.integers(0, 256, n) * (rng.random(n) < 0.7)).astype(np.int32),  # 8-geom bitmask
         "action": rng.uniform(-3, 3, (n, NJ)).astype(f),
         "action_prev": rng.uniform(-3, 3, (n, NJ)).astype(f),
         "action_prev2": rng.uniform(-3, 3, (n, NJ)).astype(f),
@@ -128,7 +128,7 @@ def _reference_terms(st: dict[str, np.ndarray]) -> np.ndarray:
         "foot_clearance": np.sum((foot_b[..., 2] - PARAMS["clearance_target"]) ** 2 * foot_speed_xy, 1),
         "action_rate": np.sum((d["action"] - d["action_prev"]) ** 2, 1),
         "smoothness": np.sum((d["action"] - 2 * d["action_prev"] + d["action_prev2"]) ** 2, 1),
-        "collision": d["leg_contact"],
+        "collision": np.array([bin(int(b)).count("1") for b in d["leg_contact"]], dtype=np.float64),
         "dof_pos_limits": np.sum(np.clip(SOFT_LOWER - q, 0, None) + np.clip(q - SOFT_UPPER, 0, None), 1),
     }
     assert tuple(terms) == REWARD_TERMS
@@ -301,7 +301,7 @@ def test_limits_collision_height_hand_values(device):
     st = _static_state()
     st["joint_pos"][0, 2] = SOFT_UPPER[2] + 0.1
     st["joint_pos"][0, 7] = SOFT_LOWER[7] - 0.2
-    st["leg_contact"][0] = 3
+    st["leg_contact"][0] = 0b10010001  # three leg geoms touching
     st["terrain_height"][0] = 0.1
     st["base_pos"][0, 2] = 0.3  # 0.1 below the target above this terrain
     scales = reward_scales({"dof_pos_limits": 1.0, "collision": 1.0, "base_height": 1.0}, 1.0)
