@@ -263,6 +263,19 @@ def _flag_reset(
         ctrl_out[worldid, c] = wp.uint16(int(ctrl_out[worldid, c]) | _RESET_BIT)
 
 
+@wp.kernel
+def _flag_reset_int(
+    # in
+    mask: wp.array(dtype=wp.int32),
+    # out
+    ctrl_out: wp.array2d(dtype=wp.uint16),
+):
+    """_flag_reset for an int32 mask (the env's done flags)."""
+    worldid, c = wp.tid()
+    if mask[worldid] != 0:
+        ctrl_out[worldid, c] = wp.uint16(int(ctrl_out[worldid, c]) | _RESET_BIT)
+
+
 # --------------------------------------------------------------------------------------------------
 # Public launchers
 
@@ -301,8 +314,9 @@ def integrate_state(
 
 
 def flag_reset(mask: wp.array, ctrl_out: wp.array) -> None:
-    """Flag the envs in ``mask`` (num_envs,) uint8 for restart at the next update (one launch)."""
-    wp.launch(_flag_reset, dim=ctrl_out.shape, inputs=[mask], outputs=[ctrl_out], device=ctrl_out.device)
+    """Flag the envs in ``mask`` (num_envs,) uint8 or int32 for restart at the next update (one launch)."""
+    kernel = _flag_reset_int if mask.dtype == wp.int32 else _flag_reset
+    wp.launch(kernel, dim=ctrl_out.shape, inputs=[mask], outputs=[ctrl_out], device=ctrl_out.device)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -431,6 +445,9 @@ class GIMObserver:
         return self.state
 
     def reset(self, mask) -> None:
-        """Restart the envs in ``mask`` (num_envs,) bool/uint8 at their next ``update``."""
-        m = _as_warp(mask, "mask", wp.uint8, (self.num_envs,), self.device)
+        """Restart the envs in ``mask`` (num_envs,) bool/uint8/int32 at their next ``update``."""
+        is_int = (isinstance(mask, torch.Tensor) and mask.dtype == torch.int32) or (
+            isinstance(mask, wp.array) and mask.dtype == wp.int32
+        )
+        m = _as_warp(mask, "mask", wp.int32 if is_int else wp.uint8, (self.num_envs,), self.device)
         flag_reset(m, self._ctrl)

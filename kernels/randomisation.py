@@ -69,7 +69,7 @@ def _resample_actuation(
     # in
     seed: int,
     step: wp.array(dtype=int),
-    done: wp.array(dtype=wp.uint8),
+    done: wp.array(dtype=int),
     ranges: ActuationRanges,
     # out
     kp_out: wp.array2d(dtype=float),
@@ -78,7 +78,7 @@ def _resample_actuation(
     delay_out: wp.array(dtype=int),
 ):
     worldid = wp.tid()
-    if done[worldid] == wp.uint8(0):
+    if done[worldid] == 0:
         return
     rng = env_rng(seed, STREAM_RESET_GAINS, step[0], worldid)
     for j in range(kp_out.shape[1]):

@@ -38,9 +38,9 @@ def _check_terminations(
     # out
     episode_step_out: wp.array(dtype=int),
     overflow_out: wp.array(dtype=int),
-    done_out: wp.array(dtype=wp.uint8),
-    time_out_out: wp.array(dtype=wp.uint8),
-    terminated_out: wp.array(dtype=wp.uint8),
+    done_out: wp.array(dtype=int),
+    time_out_out: wp.array(dtype=int),
+    terminated_out: wp.array(dtype=int),
     counters_out: wp.array(dtype=int),
 ):
     worldid = wp.tid()
@@ -62,15 +62,15 @@ def _check_terminations(
         fell = True
     terminated = fell or bad or lost
     timed_out = (steps >= max_episode_steps) and not terminated
-    done_out[worldid] = wp.uint8(int(terminated or timed_out))
-    time_out_out[worldid] = wp.uint8(int(timed_out))
-    terminated_out[worldid] = wp.uint8(int(terminated))
+    done_out[worldid] = int(terminated or timed_out)
+    time_out_out[worldid] = int(timed_out)
+    terminated_out[worldid] = int(terminated)
 
 
 @wp.kernel
 def _log_finished_episodes(
     # in
-    done: wp.array(dtype=wp.uint8),
+    done: wp.array(dtype=int),
     episode_step: wp.array(dtype=int),
     # out
     episode_sums_out: wp.array2d(dtype=float),
@@ -78,7 +78,7 @@ def _log_finished_episodes(
     log_counts_out: wp.array(dtype=int),
 ):
     worldid = wp.tid()
-    if done[worldid] == wp.uint8(0):
+    if done[worldid] == 0:
         return
     for t in range(episode_sums_out.shape[1]):
         wp.atomic_add(log_sums_out, t, episode_sums_out[worldid, t])
@@ -92,7 +92,7 @@ def _reset_robots(
     # in
     seed: int,
     step: wp.array(dtype=int),
-    done: wp.array(dtype=wp.uint8),
+    done: wp.array(dtype=int),
     init: InitParams,
     hfield: HeightField,
     env_origin: wp.array(dtype=wp.vec3),
@@ -114,7 +114,7 @@ def _reset_robots(
     just_reset_out: wp.array(dtype=int),
 ):
     worldid = wp.tid()
-    if done[worldid] == wp.uint8(0):
+    if done[worldid] == 0:
         return
     rng = env_rng(seed, STREAM_RESET_STATE, step[0], worldid)
     o = env_origin[worldid]
@@ -204,7 +204,7 @@ def check_terminations(
       projected_gravity: (nworld,) vec3.
       episode_step_out: (nworld,) int, incremented.
       overflow_out: (nworld,) MuJoCo Warp's sticky overflow bitmask, cleared after reading.
-      done_out, time_out_out, terminated_out: (nworld,) uint8.
+      done_out, time_out_out, terminated_out: (nworld,) int.
       counters_out: (3,) int, accumulated: [non-finite resets, overflow resets, global overflows].
     """
     wp.launch(
@@ -234,7 +234,7 @@ def log_finished_episodes(
     """Move the reward sums of finished episodes into the log accumulators and clear them.
 
     Args:
-      done: (nworld,) uint8.
+      done: (nworld,) int.
       episode_step: (nworld,) length of the episode that just ended (before the reset zeroes it).
       episode_sums_out: (nworld, nterm) per-term episode sums, zeroed for done envs.
       log_sums_out: (nterm,) accumulated sums over finished episodes.
@@ -281,7 +281,7 @@ def reset_robots(
 
     Args:
       seed, step: run seed and (1,) env-step counter.
-      done: (nworld,) uint8 mask.
+      done: (nworld,) int mask.
       init: InitParams. hfield: the terrain. env_origin: (nworld,) vec3.
       default_qpos, joint_lower, joint_upper: (12,).
       qpos_out (nworld, nq), qvel_out (nworld, nv), qacc_warmstart_out (nworld, nv),
