@@ -1,0 +1,173 @@
+"""The grid: layout, validation, determinism, heightfield = surface, user meshes, build time."""
+
+import dataclasses
+import time
+
+import numpy as np
+import pytest
+import trimesh
+
+from terrains.grid import TYPE_NAMES, GridConfig, build_grid, column_types
+from terrains.mesh_file import terrain_from_mesh
+
+ALL = ["flat", "slope_up", "slope_down", "rough_slope", "stairs_up", "stairs_down", "discrete",
+       "stepping_stones", "gaps"]  # fmt: skip
+
+
+def small(**kw):
+    base = dict(rows=3, cols=len(ALL), border=2.0, resolution=0.1, proportions={t: 1.0 for t in ALL})
+    base.update(kw)
+    return GridConfig(**base)
+
+
+@pytest.fixture(scope="module")
+def grid():
+    with pytest.warns(UserWarning, match="normalising"):
+        return build_grid(small())
+
+
+def test_layout_and_tables(grid):
+    assert grid.type_index.shape == grid.difficulty.shape == (3, len(ALL))
+    assert [TYPE_NAMES[k] for k in grid.type_index[0]] == ALL
+    np.testing.assert_allclose(grid.difficulty[:, 0], [0, 1 / 3, 2 / 3], rtol=1e-6)
+    nrow, ncol = grid.heights.shape
+    assert ncol == 3 * 80 + 2 * 20 + 1 and nrow == len(ALL) * 80 + 2 * 20 + 1
+    np.testing.assert_allclose(grid.origins[1, 2, :2], [12.0, 20.0])
+
+
+def test_himloco_columns():
+    names = column_types(GridConfig())
+    counts = {t: names.count(t) for t in set(names)}
+    assert counts == {"slope_up": 1, "slope_down": 1, "rough_slope": 4, "stairs_up": 6, "stairs_down": 6,
+                      "discrete": 2}  # fmt: skip
+
+
+def test_heightfield_equals_surface_away_from_edges(grid):
+    """Every sample equals its tile's analytic height (exactly: float32 rounding, 1e-6 m) wherever
+    the surface has no vertical edge within 1e-4 m; on an edge it is the upper side."""
+    xs, ys = grid.sample_xy()
+    lx, ly = grid.config.tile_size
+    for i in range(grid.config.rows):
+        for j in range(grid.config.cols):
+            tile = grid.tiles[i][j]
+            ci = np.nonzero((xs > i * lx + 1e-9) & (xs < (i + 1) * lx - 1e-9))[0]
+            rj = np.nonzero((ys > j * ly + 1e-9) & (ys < (j + 1) * ly - 1e-9))[0]
+            gx, gy = np.meshgrid(xs[ci] - (i + 0.5) * lx, ys[rj] - (j + 0.5) * ly)
+            h = grid.heights[np.ix_(rj, ci)]
+            exact = tile.height(gx, gy)
+            jump = np.zeros_like(h, bool)
+            for d in [(a, b) for a in (-1e-4, 0, 1e-4) for b in (-1e-4, 0, 1e-4)]:
+                jump |= np.abs(tile.height(gx + d[0], gy + d[1]) - exact) > 1e-3
+            np.testing.assert_allclose(h[~jump], exact[~jump], atol=1e-6)
+            upper = np.maximum.reduce(
+                [tile.height(gx + a, gy + b) for a in (-1e-4, 1e-4) for b in (-1e-4, 1e-4)]
+            )
+            np.testing.assert_allclose(h[jump], upper[jump], atol=1e-6)
+
+
+def test_stair_risers_on_samples(grid):
+    """With resolution 0.1 dividing the 0.3 m tread, each riser is one sample step of exactly the
+    step height, and every tread keeps tread / resolution samples."""
+    i, j = 2, ALL.index("stairs_up")
+    step = 0.05 + 0.18 * grid.difficulty[i, j]
+    xs, ys = grid.sample_xy()
+    r = int(np.argmin(np.abs(ys - grid.origins[i, j, 1])))
+    c0 = int(np.argmin(np.abs(xs - i * 8.0)))
+    line = grid.heights[r, c0 : c0 + 41].astype(np.float64)  # tile edge to centre
+    jumps = np.diff(line)
+    np.testing.assert_allclose(jumps[np.abs(jumps) > 1e-6], step, rtol=1e-5)
+    assert (np.abs(jumps) > 1e-6).sum() == 8
+    # riser k (at x = k * 0.3 from the edge) is the sample k * 3: its value is the upper tread
+    for k in range(1, 9):
+        assert line[3 * k] == pytest.approx(k * step, abs=1e-5)
+        assert line[3 * k - 1] == pytest.approx((k - 1) * step, abs=1e-5)
+
+
+def test_origins_on_flat_platforms(grid):
+    for i in range(3):
+        for j in range(len(ALL)):
+            ox, oy, oz = grid.origins[i, j]
+            g = np.linspace(-1.0, 1.0, 9)
+            x, y = np.meshgrid(ox + g, oy + g)
+            np.testing.assert_allclose(grid.height_at(x, y), oz, atol=1e-5)
+
+
+def test_determinism():
+    cfg = small(rows=2, proportions={"discrete": 0.5, "rough_slope": 0.5}, cols=2)
+    a, b = build_grid(cfg), build_grid(cfg)
+    c = build_grid(dataclasses.replace(cfg, seed=1))
+    assert np.array_equal(a.heights, b.heights) and np.array_equal(a.origins, b.origins)
+    assert not np.array_equal(a.heights, c.heights)
+
+
+@pytest.mark.parametrize(
+    ("kw", "field", "allowed"),
+    [
+        (dict(proportions={"stairs_up": -0.1, "flat": 1.0}), "proportions", ">= 0"),
+        (dict(proportions={"flat": 0.0}), "proportions", "at least one value > 0"),
+        (dict(proportions={"lava": 1.0}), "proportions", "stairs_up"),
+        (dict(rows=0), "rows", ">= 1"),
+        (dict(cols=0), "cols", ">= 1"),
+        (dict(resolution=0.4, tile_size=(8.0, 8.0), border=4.0), "resolution", "<= 0.3"),
+        (dict(resolution=0.03), "tile_size", "multiples of resolution"),
+        (dict(resolution=-0.1), "resolution", "> 0"),
+        (dict(border=2.05), "border", "multiple of resolution"),
+        (dict(proportions={"mesh": 1.0}), "types.mesh_path", "OBJ"),
+    ],
+)
+def test_bad_inputs(kw, field, allowed):
+    kw.setdefault("proportions", {"stairs_up": 1.0})
+    with pytest.raises(ValueError, match=rf"GridConfig\.{field}.*allowed:.*{allowed}"):
+        build_grid(small(**kw))
+
+
+def test_proportions_normalised_with_warning():
+    with pytest.warns(UserWarning, match="sum to 3"):
+        g = build_grid(small(rows=1, cols=3, proportions={"flat": 1.0, "gaps": 2.0}))
+    assert [TYPE_NAMES[k] for k in g.type_index[0]] == ["flat", "gaps", "gaps"]
+
+
+def _bumpy_mesh(size=8.0):
+    """A user-style mesh: a stepped block on a slab, with vertical walls."""
+    slab = trimesh.creation.box([size, size, 0.2])
+    slab.apply_translation([0, 0, -0.1])
+    block = trimesh.creation.box([2.0, 1.0, 0.3])
+    block.apply_translation([2.0, 1.0, 0.15])
+    return trimesh.util.concatenate([slab, block])
+
+
+@pytest.mark.parametrize("ext", ["stl", "ply", "obj", "glb"])
+def test_user_mesh_tile(tmp_path, ext):
+    path = tmp_path / f"bump.{ext}"
+    _bumpy_mesh().export(path)
+    cfg = small(rows=1, cols=2, proportions={"mesh": 0.5, "flat": 0.5})
+    cfg.types.mesh_path = str(path)
+    g = build_grid(cfg)
+    assert TYPE_NAMES[g.type_index[0, 0]] == "mesh" and g.origins[0, 0, 2] == pytest.approx(0.0)
+    # block top at 0.3 m over x in [1, 3], y in [0.5, 1.5] relative to the tile centre (4, 4)
+    assert g.height_at(np.array([4 + 2.0]), np.array([4 + 1.0]))[0] == pytest.approx(0.3, abs=1e-6)
+    assert g.height_at(np.array([4 - 2.0]), np.array([4 - 2.0]))[0] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_user_mesh_as_whole_terrain(tmp_path):
+    path = tmp_path / "world.stl"
+    _bumpy_mesh(6.0).export(path)
+    g = terrain_from_mesh(str(path), resolution=0.1)
+    assert g.heights.shape == (61, 61)
+    assert g.heights.max() == pytest.approx(0.3, abs=1e-6)
+
+
+def test_mesh_too_small(tmp_path):
+    path = tmp_path / "small.stl"
+    _bumpy_mesh(4.0).export(path)
+    cfg = small(rows=1, cols=1, proportions={"mesh": 1.0})
+    cfg.types.mesh_path = str(path)
+    with pytest.raises(ValueError, match="mesh_path"):
+        build_grid(cfg)
+
+
+def test_full_grid_builds_in_seconds():
+    t = time.perf_counter()
+    g = build_grid(GridConfig(resolution=0.1))
+    assert time.perf_counter() - t < 20.0
+    assert g.heights.shape == (20 * 80 + 2 * 250 + 1, 10 * 80 + 2 * 250 + 1)
