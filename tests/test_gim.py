@@ -320,23 +320,6 @@ def test_state_is_zero_copy(device):
     np.testing.assert_array_equal(view.cpu().numpy(), ob._state.numpy())
 
 
-def test_update_in_cuda_graph(device):
-    if not wp.get_device(device).is_cuda:
-        pytest.skip("graph capture needs a CUDA device")
-    ys = _random_obs(np.random.default_rng(2), 12, 64, 45)
-    _, eager = run_observer(ys, device, window=6)
-    ob = GIMObserver(64, 45, window=6, device=device)
-    buf = torch.zeros((64, 45), device=wp.device_to_torch(ob.device))
-    with wp.ScopedCapture(device=ob.device) as cap:
-        ob.update(buf)
-    states = []
-    for t in range(12):
-        buf.copy_(torch.from_numpy(ys[t]))
-        wp.capture_launch(cap.graph)
-        states.append(ob.state.cpu().numpy().copy())
-    assert np.array_equal(np.stack(states), eager)
-
-
 # ------------------------------------------------------------------------------------------------
 # Bad arguments
 

@@ -2,7 +2,6 @@
 run with GIMWARP_TEST_DEVICE=cuda:0)."""
 
 import numpy as np
-import pytest
 import warp as wp
 
 from kernels.commands import command_timer, heading_command, resample_commands
@@ -68,8 +67,6 @@ def _step(s):
 
 
 def test_graph_replay_matches_direct_launches(device):
-    if not wp.get_device(device).is_cuda:
-        pytest.skip("CUDA graph capture needs a CUDA device")
     n, steps = 512, 12
     with wp.ScopedDevice(device):
         direct, graphed = _make_state(n), _make_state(n)
