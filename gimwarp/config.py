@@ -229,6 +229,9 @@ class TerminationConfig:
     """Terminate when the base box touches the terrain."""
     max_tilt: float = 1.0
     """Terminate when the base tilts more than this (rad) from upright."""
+    min_base_height: float = 0.1
+    """Terminate when the base centre is lower than this above the terrain under it (m): lying on
+    the ground, or off the edge of the heightfield."""
 
 
 @dataclass

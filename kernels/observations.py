@@ -68,20 +68,23 @@ def _sample_terrain_heights(
     heading: wp.array(dtype=float),
     # out
     heights_out: wp.array2d(dtype=float),
+    base_height_out: wp.array(dtype=float),
 ):
     worldid, i = wp.tid()
     p = base_pos[worldid]
     x = p[0]
     y = p[1]
-    if i < offsets.shape[0]:  # the last column is the point under the base itself
+    if i < offsets.shape[0]:  # one extra thread per env: the point under the base itself
         o = offsets[i]
         c = wp.cos(heading[worldid])
         s = wp.sin(heading[worldid])
         x += c * o[0] - s * o[1]
         y += s * o[0] + c * o[1]
-    heights_out[worldid, i] = hfield_height(
-        hfield.data, hfield.adr, hfield.nrow, hfield.ncol, hfield.size, hfield.pos, x, y
-    )
+    h = hfield_height(hfield.data, hfield.adr, hfield.nrow, hfield.ncol, hfield.size, hfield.pos, x, y)
+    if i < offsets.shape[0]:
+        heights_out[worldid, i] = h
+    else:
+        base_height_out[worldid] = h
 
 
 @wp.kernel
@@ -210,21 +213,23 @@ def terrain_heights(
     base_pos: wp.array,
     heading: wp.array,
     heights_out: wp.array,
+    base_height_out: wp.array,
 ):
     """Terrain z under each env's scan points and under its base.
 
     Args:
       hfield: the terrain heightfield.
-      offsets: (npoint,) wp.vec2 scan offsets in the base-yaw frame (scan_offsets()).
-      base_pos: (nworld,) base positions; heading: (nworld,) base yaw.
-      heights_out: (nworld, npoint + 1) world z; column npoint is the height under the base. With
+      offsets: (npoint,) wp.vec2 scan offsets in the base-yaw frame (scan_offsets()); with
         npoint = 0 only the height under the base is computed.
+      base_pos: (nworld,) base positions; heading: (nworld,) base yaw.
+      heights_out: (nworld, npoint) world z of the terrain under the scan points.
+      base_height_out: (nworld,) world z of the terrain under the base.
     """
     wp.launch(
         _sample_terrain_heights,
-        dim=heights_out.shape,
+        dim=(base_pos.shape[0], offsets.shape[0] + 1),
         inputs=[hfield, offsets, base_pos, heading],
-        outputs=[heights_out],
+        outputs=[heights_out, base_height_out],
     )
 
 
@@ -259,7 +264,7 @@ def observations(
       joint_pos, joint_vel: (nworld, 12).
       action: (nworld, 12) the action applied in the step just simulated.
       force: (nworld,) disturbance force on the base, N.
-      heights: (nworld, 188) terrain_heights() output (the first 187 columns are the scan).
+      heights: (nworld, 187) terrain_heights() scan output.
       actor_out: (nworld, 45).
       critic_out: (nworld, 238).
     """

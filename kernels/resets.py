@@ -30,10 +30,13 @@ def _check_terminations(
     max_episode_steps: int,
     terminate_on_base_contact: int,
     cos_max_tilt: float,
+    min_base_height: float,
     fatal_overflow: int,
     global_overflow: int,
     base_contact: wp.array(dtype=int),
     projected_gravity: wp.array(dtype=wp.vec3),
+    base_pos: wp.array(dtype=wp.vec3),
+    terrain_height: wp.array(dtype=float),
     nonfinite: wp.array(dtype=int),
     # out
     episode_step_out: wp.array(dtype=int),
@@ -60,6 +63,8 @@ def _check_terminations(
     fell = projected_gravity[worldid][2] > -cos_max_tilt
     if terminate_on_base_contact and base_contact[worldid] != 0:
         fell = True
+    if base_pos[worldid][2] - terrain_height[worldid] < min_base_height:
+        fell = True  # sunk into the ground or walked off the edge of the heightfield
     terminated = fell or bad or lost
     timed_out = (steps >= max_episode_steps) and not terminated
     done_out[worldid] = int(terminated or timed_out)
@@ -178,10 +183,13 @@ def check_terminations(
     max_episode_steps: int,
     terminate_on_base_contact: bool,
     cos_max_tilt: float,
+    min_base_height: float,
     fatal_overflow: int,
     global_overflow: int,
     base_contact: wp.array,
     projected_gravity: wp.array,
+    base_pos: wp.array,
+    terrain_height: wp.array,
     nonfinite: wp.array,
     episode_step_out: wp.array,
     overflow_out: wp.array,
@@ -196,12 +204,14 @@ def check_terminations(
       max_episode_steps: episode limit in policy steps (a time-out, bootstrapped by PPO).
       terminate_on_base_contact: end the episode when the base touches the terrain.
       cos_max_tilt: cos of the tilt limit; the episode ends when gravity_z > -cos_max_tilt.
+      min_base_height: the episode ends when the base is lower than this above the terrain.
       fatal_overflow: MuJoCo Warp overflow bits after which a world's step is unusable (its
         contacts or constraints were truncated): the env is reset and counted.
       global_overflow: overflow bits that MuJoCo Warp sets in every world at once (the shared
         contact buffer ran full): counted once, not reset.
       base_contact, nonfinite: (nworld,) int flags from kernels.state.
-      projected_gravity: (nworld,) vec3.
+      projected_gravity: (nworld,) vec3. base_pos: (nworld,) vec3.
+      terrain_height: (nworld,) terrain z under the base.
       episode_step_out: (nworld,) int, incremented.
       overflow_out: (nworld,) MuJoCo Warp's sticky overflow bitmask, cleared after reading.
       done_out, time_out_out, terminated_out: (nworld,) int.
@@ -214,10 +224,13 @@ def check_terminations(
             max_episode_steps,
             int(terminate_on_base_contact),
             cos_max_tilt,
+            min_base_height,
             fatal_overflow,
             global_overflow,
             base_contact,
             projected_gravity,
+            base_pos,
+            terrain_height,
             nonfinite,
         ],
         outputs=[episode_step_out, overflow_out, done_out, time_out_out, terminated_out, counters_out],
