@@ -1,0 +1,206 @@
+"""The Go2 env end to end on Warp's CPU device: standing, zero-copy views, determinism, robustness,
+rsl-rl's runner, and config validation."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+from gimwarp.config import EnvConfig, replace
+from gimwarp.env import OBS_GROUPS, Go2Env
+from terrains.grid import GridConfig
+
+SMALL_GRID = GridConfig(
+    rows=2,
+    cols=3,
+    border=2.0,
+    resolution=0.1,
+    proportions={"flat": 0.34, "slope_up": 0.33, "rough_slope": 0.33},
+)
+
+
+def small_cfg(num_envs=8, **changes) -> EnvConfig:
+    cfg = EnvConfig(num_envs=num_envs)
+    cfg = replace(cfg, **{"terrain.grid": SMALL_GRID})
+    return replace(cfg, **changes)
+
+
+def quiet_flat_cfg(num_envs=6, nominal=True) -> EnvConfig:
+    """Flat ground, no disturbances or noise, starting at the default pose and at rest; with
+    `nominal` also the nominal robot (no friction, payload, COM or gain randomisation)."""
+    fixed = {
+        "domain_rand.friction": (0.8, 0.8),
+        "domain_rand.payload": (0.0, 0.0),
+        "domain_rand.com_offset": (0.0, 0.0),
+        "domain_rand.kp_factor": (1.0, 1.0),
+        "domain_rand.kd_factor": (1.0, 1.0),
+        "domain_rand.motor_strength": (1.0, 1.0),
+    }
+    return small_cfg(
+        num_envs,
+        **(fixed if nominal else {}),
+        **{
+            "terrain.kind": "flat",
+            "domain_rand.push_interval_s": 0.0,
+            "domain_rand.force_max": 0.0,
+            "domain_rand.max_delay_substeps": 0,
+            "init.joint_pos_scale": (1.0, 1.0),
+            "init.vel_range": 0.0,
+            "init.random_episode_start": False,
+            "observations.add_noise": False,
+        },
+    )
+
+
+@pytest.mark.parametrize("nominal", [True, False])
+def test_zero_action_rollout_keeps_the_robot_standing(device, nominal):
+    env = Go2Env(quiet_flat_cfg(nominal=nominal), device=device)
+    zero = torch.zeros((env.num_envs, 12), device=env.device)
+    any_done = torch.zeros(env.num_envs, dtype=torch.bool)
+    for _ in range(100):  # 2 s
+        _, reward, done, _ = env.step(zero)
+        any_done |= done.cpu().bool()
+    assert not any_done.any()
+    z = env.base_pos.numpy()[:, 2] - env.terrain_height.numpy()
+    g = env.projected_gravity.numpy()
+    assert torch.isfinite(reward).all()
+    if nominal:  # the nominal Go2 stands at its measured height (assets/go2), upright
+        np.testing.assert_allclose(z, 0.265, atol=0.01)
+        assert np.all(g[:, 2] < -np.cos(np.radians(2)))
+    else:  # low friction, payload and a shifted COM let the legs splay and lean: still standing
+        assert np.all(z > 0.15)
+        assert np.all(g[:, 2] < -np.cos(np.radians(20)))
+
+
+def test_observation_groups_are_zero_copy_views(device):
+    env = Go2Env(small_cfg(4), device=device)
+    obs = env.get_observations()
+    assert set(obs.keys()) == set(OBS_GROUPS)
+    assert obs["policy"].shape == (4, 45) and obs["critic"].shape == (4, 238)
+    assert obs["gim"].shape == (4, 450) and obs["history"].shape == (4, 270)
+    assert obs["estimator_target"].shape == (4, 45)
+    pairs = {
+        "policy": env.actor_obs,
+        "critic": env.critic_obs,
+        "history": env.history,
+        "estimator_target": env.estimator_target,
+    }
+    for name, arr in pairs.items():
+        assert obs[name].data_ptr() == arr.ptr, name
+    before = obs["policy"].clone()
+    obs2, reward, done, extras = env.step(torch.zeros((4, 12), device=env.device))
+    assert obs2["policy"].data_ptr() == before.data_ptr() or obs2 is obs
+    assert not torch.equal(obs["policy"], before)  # the same view now holds the new observation
+    assert reward.data_ptr() == env.reward.ptr and done.data_ptr() == env.done.ptr
+    assert extras["time_outs"].data_ptr() == env.time_out.ptr
+    # the history's newest slot and the GIM state follow the actor observation
+    torch.testing.assert_close(obs["history"][:, :45], obs["policy"])
+
+
+def _rollout(seed, device, steps=15):
+    env = Go2Env(small_cfg(5, seed=seed), device=device)
+    gen = torch.Generator().manual_seed(0)
+    out = []
+    for _ in range(steps):
+        a = torch.rand((5, 12), generator=gen) * 2 - 1
+        obs, reward, done, _ = env.step(a.to(env.device))
+        out.append(
+            torch.cat([obs["policy"], obs["critic"], obs["gim"], reward[:, None], done[:, None]], 1).cpu()
+        )
+    return torch.stack(out)
+
+
+def test_deterministic_for_a_seed(device):
+    a, b, c = _rollout(3, device), _rollout(3, device), _rollout(4, device)
+    assert torch.equal(a, b)
+    assert not torch.equal(a, c)
+
+
+def test_nonfinite_state_resets_only_that_env_and_is_counted(device):
+    env = Go2Env(small_cfg(4, **{"init.random_episode_start": False}), device=device)
+    zero = torch.zeros((4, 12), device=env.device)
+    env.step(zero)
+    qvel = wp.to_torch(env.d.qvel)
+    qvel[2, 8] = float("nan")
+    _, _, done, _ = env.step(zero)
+    assert done.tolist() == [0, 0, 1, 0]
+    assert env.counters.numpy()[0] == 1
+    for group in ("policy", "critic", "gim", "history"):
+        assert torch.isfinite(env.obs[group]).all(), group
+    assert np.isfinite(env.d.qvel.numpy()).all()
+    log = env.episode_log()
+    assert log["Robustness/nonfinite_resets"].item() == 1
+
+
+def test_mujoco_warp_overflow_resets_the_env(device):
+    import mujoco_warp as mjw
+
+    env = Go2Env(small_cfg(4, **{"init.random_episode_start": False}), device=device)
+    zero = torch.zeros((4, 12), device=env.device)
+    env.step(zero)
+    # MuJoCo Warp raises these sticky bits during a step whose constraints did not fit.
+    flags = wp.to_torch(env.d.overflow)
+    flags[1] = int(mjw.OverflowType.NEFC)
+    _, _, done, _ = env.step(zero)
+    assert done.tolist() == [0, 1, 0, 0]
+    assert env.counters.numpy()[1] == 1
+    assert env.d.overflow.numpy()[1] == 0
+
+
+def test_time_outs_are_reported_for_bootstrapping(device):
+    env = Go2Env(replace(quiet_flat_cfg(3), episode_length_s=0.2), device=device)  # 10 steps
+    zero = torch.zeros((3, 12), device=env.device)
+    for i in range(10):
+        _, _, done, extras = env.step(zero)
+        if i < 9:
+            assert not done.any()
+    assert done.tolist() == [1, 1, 1] and extras["time_outs"].tolist() == [1, 1, 1]
+    assert env.episode_step.numpy().tolist() == [0, 0, 0]
+
+
+def test_rsl_rl_runner_takes_steps_with_the_env(device, tmp_path):
+    from rsl_rl.runners import OnPolicyRunner
+
+    env = Go2Env(small_cfg(8), device=device)
+    train_cfg = {
+        "num_steps_per_env": 4,
+        "save_interval": 100,
+        "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
+        "algorithm": {"class_name": "gimwarp.ppo:PPO", "num_learning_epochs": 1, "num_mini_batches": 2},
+        "actor": {
+            "class_name": "MLPModel",
+            "hidden_dims": [32],
+            "activation": "elu",
+            "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 1.0},
+        },
+        "critic": {"class_name": "MLPModel", "hidden_dims": [32], "activation": "elu"},
+    }
+    env.log_interval = 4
+    runner = OnPolicyRunner(env, train_cfg, log_dir=str(tmp_path), device=str(env.device))
+    runner.learn(num_learning_iterations=2)
+    assert runner.current_learning_iteration == 1
+    assert list(tmp_path.glob("model_*.pt"))
+
+
+@pytest.mark.parametrize(
+    ("changes", "field"),
+    [
+        ({"num_envs": 0}, "num_envs"),
+        ({"sim.decimation": 0}, "sim.decimation"),
+        ({"terrain.kind": "lava"}, "terrain.kind"),
+        (
+            {"terrain.grid": dataclasses.replace(SMALL_GRID, proportions={"volcano": 1.0})},
+            "terrain.grid.proportions",
+        ),
+        ({"observations.dof_vel_scale": -1.0}, "observations.dof_vel_scale"),
+        ({"rewards.weights": {"speed": 1.0}}, "rewards.weights"),
+        ({"commands.lin_vel_x": (1.0, -1.0)}, "commands.lin_vel_x"),
+        ({"domain_rand.max_delay_substeps": 9}, "domain_rand.max_delay_substeps"),
+        ({"observations.gim_reset_mode": "forget"}, "observations.gim_reset_mode"),
+    ],
+)
+def test_bad_config_is_rejected_before_any_device_work(changes, field):
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        Go2Env(replace(small_cfg(4), **changes), device="cpu")
