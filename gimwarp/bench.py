@@ -1,0 +1,204 @@
+"""Throughput of the full env step against raw MuJoCo Warp physics, measured in one run.
+
+    python -m gimwarp.bench --device cuda --num-envs 4096 8192 16384 --steps 500
+    python -m gimwarp.bench --device cpu --num-envs 64 --steps 20
+
+For each num_envs it builds the env on the curriculum grid and prints:
+- env steps/s of `env.step` with uniform random actions in [-1, 1] (graph-captured step on CUDA);
+- raw physics: `decimation` x `mujoco_warp.step` on the same model and data, in env steps/s
+  (physics steps/s / decimation), i.e. the ceiling, and the env's share of it;
+- the per-step split: physics (PD kernel + mujoco_warp.step x decimation), the project's other
+  kernels (state, rewards, resets, commands, observations, GIM), and the torch side (random actions
+  and the clamped copy into the env's action buffer);
+- start-up: terrain build, model build, and the first step (JIT compilation + graph capture), with
+  a cold and with a warm Warp kernel cache (each in a fresh process).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import mujoco_warp as mjw
+import torch
+import warp as wp
+
+from gimwarp.config import EnvConfig
+from gimwarp.env import Go2Env
+
+
+@dataclasses.dataclass
+class BenchConfig:
+    device: str | None = None
+    """Warp device; None: CUDA when present, else CPU."""
+    num_envs: tuple[int, ...] = (4096, 8192, 16384)
+    """Env counts to measure."""
+    steps: int = 300
+    """Timed env steps per measurement (after warm-up)."""
+    warmup: int = 20
+    """Untimed env steps first (also lets resets spread out)."""
+    terrain: str = "grid"
+    """"grid" (the curriculum grid) or "flat"."""
+    startup: bool = True
+    """Also measure start-up with a cold and a warm kernel cache, in fresh processes."""
+    startup_num_envs: int = 4096
+    """num_envs of the start-up measurement (CPU: the smallest of num_envs)."""
+    json_out: str | None = None
+    """Write the results as JSON here too."""
+
+
+def _sync(device: wp.Device) -> None:
+    wp.synchronize_device(device)
+
+
+def _time(fn, iters: int, device: wp.Device) -> float:
+    """Seconds per call of fn (after one untimed call), synchronised at both ends."""
+    fn()
+    _sync(device)
+    t0 = time.perf_counter()
+    for _ in range(iters):
+        fn()
+    _sync(device)
+    return (time.perf_counter() - t0) / iters
+
+
+def _graph_or_call(fn, device: wp.Device):
+    """A callable replaying fn as a CUDA graph (fn's kernels loaded first), or fn itself on CPU."""
+    if not device.is_cuda:
+        return fn
+    with wp.ScopedDevice(device):
+        fn()
+        with wp.ScopedCapture() as cap:
+            fn()
+    graph = cap.graph
+    return lambda: wp.capture_launch(graph)
+
+
+def env_config(num_envs: int, terrain: str) -> EnvConfig:
+    cfg = EnvConfig(num_envs=num_envs)
+    return dataclasses.replace(cfg, terrain=dataclasses.replace(cfg.terrain, kind=terrain))
+
+
+def measure(num_envs: int, steps: int, warmup: int, terrain: str, device: str | None) -> dict:
+    """One row of the table."""
+    t0 = time.perf_counter()
+    env = Go2Env(env_config(num_envs, terrain), device=device)
+    build = time.perf_counter() - t0
+    dev = env.wp_device
+    t1 = time.perf_counter()
+    env.compile()
+    _sync(dev)
+    first_step = time.perf_counter() - t1
+    gen = torch.Generator(device=env.device).manual_seed(0)
+    actions = torch.empty((num_envs, 12), device=env.device)
+
+    def torch_side():
+        actions.uniform_(-1.0, 1.0, generator=gen)
+        torch.clamp(actions, -100.0, 100.0, out=env._actions_t)
+
+    def full_step():
+        actions.uniform_(-1.0, 1.0, generator=gen)
+        env.step(actions)
+
+    for _ in range(warmup):
+        full_step()
+    env_step = _time(full_step, steps, dev)
+    with wp.ScopedDevice(dev):
+        physics = _time(_graph_or_call(env._physics, dev), steps, dev)
+
+        def rest():
+            env._rewards_and_terminations()
+            env._reset_done()
+            env._observe()
+            env._advance()
+
+        kernels = _time(_graph_or_call(rest, dev), steps, dev)
+
+        def raw():
+            for _ in range(env.cfg.sim.decimation):
+                mjw.step(env.m, env.d)
+
+        raw_step = _time(_graph_or_call(raw, dev), steps, dev)
+    torch_time = _time(torch_side, steps, dev)
+    return {
+        "num_envs": num_envs,
+        "env_steps_per_s": num_envs / env_step,
+        "raw_env_steps_per_s": num_envs / raw_step,
+        "raw_physics_steps_per_s": num_envs * env.cfg.sim.decimation / raw_step,
+        "share_of_raw": raw_step / env_step,
+        "ms_env_step": 1e3 * env_step,
+        "ms_physics": 1e3 * physics,
+        "ms_kernels": 1e3 * kernels,
+        "ms_torch": 1e3 * torch_time,
+        "s_terrain": env.startup_seconds["terrain"],
+        "s_build": build,
+        "s_first_step": first_step,
+        "nacon_max_seen": int(env.d.nacon.numpy()[0]),
+    }
+
+
+def _startup_subprocess(num_envs: int, terrain: str, device: str, cache: str) -> dict:
+    code = (
+        "import json, time; t0 = time.perf_counter()\n"
+        "import warp as wp; wp.config.quiet = True\n"
+        "from gimwarp.bench import env_config\n"
+        "from gimwarp.env import Go2Env\n"
+        f"env = Go2Env(env_config({num_envs}, {terrain!r}), device={device!r})\n"
+        "t1 = time.perf_counter(); env.compile(); wp.synchronize_device(env.wp_device)\n"
+        "t2 = time.perf_counter()\n"
+        "print('STARTUP' + json.dumps({**env.startup_seconds, 'total': t2 - t0, 'first_step': t2 - t1}))\n"
+    )
+    env = {**os.environ, "WARP_CACHE_PATH": cache}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    line = next(x for x in out.stdout.splitlines() if x.startswith("STARTUP"))
+    return json.loads(line[len("STARTUP") :])
+
+
+def main(cfg: BenchConfig) -> list[dict]:
+    device = wp.get_device(cfg.device)
+    print(
+        f"gimwarp.bench  device {device} ({device.name})  warp {wp.__version__}  "
+        f"mujoco_warp {mjw.__version__}  torch {torch.__version__}  terrain {cfg.terrain}  steps {cfg.steps}"
+    )
+    rows = []
+    for n in cfg.num_envs:
+        row = measure(n, cfg.steps, cfg.warmup, cfg.terrain, str(device))
+        rows.append(row)
+        print(
+            f"num_envs {n:>6}  env {row['env_steps_per_s']:>12,.0f} steps/s   raw physics "
+            f"{row['raw_env_steps_per_s']:>12,.0f} env steps/s "
+            f"({row['raw_physics_steps_per_s']:,.0f} physics steps/s)   env/raw {row['share_of_raw']:.2f}\n"
+            f"{'':16}per env step: total {row['ms_env_step']:.3f} ms = physics {row['ms_physics']:.3f} + "
+            f"kernels {row['ms_kernels']:.3f} + torch {row['ms_torch']:.3f} (each timed alone)\n"
+            f"{'':16}build {row['s_build']:.1f} s (terrain {row['s_terrain']:.1f} s), "
+            f"first step {row['s_first_step']:.1f} s, contacts in use {row['nacon_max_seen']}",
+            flush=True,
+        )
+    result = {"device": device.name, "rows": rows}
+    if cfg.startup:
+        n = cfg.startup_num_envs if device.is_cuda else min(cfg.num_envs)
+        with tempfile.TemporaryDirectory() as cache:
+            cold = _startup_subprocess(n, cfg.terrain, str(device), cache)
+            warm = _startup_subprocess(n, cfg.terrain, str(device), cache)
+        result["startup"] = {"num_envs": n, "cold": cold, "warm": warm}
+        for name, s in (("cold", cold), ("warm", warm)):
+            print(
+                f"start-up ({name} kernel cache, num_envs {n}): {s['total']:.1f} s = imports + terrain "
+                f"{s['terrain']:.1f} s + model {s['model']:.1f} s + first step (JIT, capture) "
+                f"{s['first_step']:.1f} s"
+            )
+    if cfg.json_out:
+        with open(cfg.json_out, "w") as f:
+            json.dump(result, f, indent=1)
+    return rows
+
+
+if __name__ == "__main__":
+    import tyro
+
+    main(tyro.cli(BenchConfig))
