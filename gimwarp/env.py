@@ -72,6 +72,7 @@ class Go2Env(VecEnv):
             self._allocate_buffers()
             self.startup_seconds["model"] = time.perf_counter() - t1
         self.graph = None
+        self._steps_eager = 0
         self._steps_since_log = 0
         self.extras: dict = {}
         self._first_reset()
@@ -578,14 +579,18 @@ class Go2Env(VecEnv):
         clip = self.cfg.control.clip_actions
         torch.clamp(actions.detach(), -clip, clip, out=self._actions_t)
         with wp.ScopedDevice(self.wp_device):
-            if self.wp_device.is_cuda:
-                if self.graph is None:
-                    with wp.ScopedCapture() as capture:
-                        self._step_device()
-                    self.graph = capture.graph
+            if self.graph is not None:
+                wp.capture_launch(self.graph)
+            elif self.wp_device.is_cuda and self._steps_eager > 0:
+                # Every kernel (MuJoCo Warp's generated ones too) was loaded by the eager first step,
+                # so the capture only records launches; it does not execute them.
+                with wp.ScopedCapture() as capture:
+                    self._step_device()
+                self.graph = capture.graph
                 wp.capture_launch(self.graph)
             else:
                 self._step_device()
+                self._steps_eager += 1
         self.extras = {"time_outs": self._time_out_t}
         self._steps_since_log += 1
         if self._steps_since_log >= self.log_interval:
