@@ -72,6 +72,8 @@ class Go2Env(VecEnv):
             self._allocate_buffers()
             self.startup_seconds["model"] = time.perf_counter() - t1
         self.graph = None
+        self.use_graph = True
+        """Replay the step as a CUDA graph (on CUDA); False launches every kernel each step."""
         self._steps_eager = 0
         self._steps_since_log = 0
         self.extras: dict = {}
@@ -581,7 +583,7 @@ class Go2Env(VecEnv):
         with wp.ScopedDevice(self.wp_device):
             if self.graph is not None:
                 wp.capture_launch(self.graph)
-            elif self.wp_device.is_cuda and self._steps_eager > 0:
+            elif self.wp_device.is_cuda and self.use_graph and self._steps_eager > 0:
                 # Every kernel (MuJoCo Warp's generated ones too) was loaded by the eager first step,
                 # so the capture only records launches; it does not execute them.
                 with wp.ScopedCapture() as capture:
