@@ -151,7 +151,7 @@ def _compute_observations(
     base_z = base_pos[worldid][2]
     for i in range(critic_out.shape[1] - 51):
         h = wp.clamp(base_z - 0.5 - heights[worldid, i], -1.0, 1.0) * scales.height
-        critic_out[worldid, 51 + i] = h
+        critic_out[worldid, 51 + i] = wp.clamp(h, -lim, lim)
 
 
 @wp.kernel
