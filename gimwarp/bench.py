@@ -7,9 +7,12 @@ For each num_envs it builds the env on the curriculum grid and prints:
 - env steps/s of `env.step` with uniform random actions in [-1, 1] (graph-captured step on CUDA);
 - raw physics: `decimation` x `mujoco_warp.step` on the same model and data, in env steps/s
   (physics steps/s / decimation), i.e. the ceiling, and the env's share of it;
-- the per-step split: physics (PD kernel + mujoco_warp.step x decimation), the project's other
-  kernels (state, rewards, resets, commands, observations, GIM), and the torch side (random actions
-  and the clamped copy into the env's action buffer);
+- the per-step split, timed in place with CUDA events around the env's two graphs: physics (PD
+  kernel + mujoco_warp.step x decimation) and the project's other kernels (state, rewards, resets,
+  commands, observations, GIM); and the torch side (random actions and the clamped copy into the
+  env's action buffer), timed alone;
+- the raw ceiling is replayed on the env's own states (interleaved with env steps), so that both
+  see the same contact load; on a state where robots lie on the ground it would be far slower.
 - start-up: terrain build, model build, and the first step (JIT compilation + graph capture), with
   a cold and with a warm Warp kernel cache (each in a fresh process).
 """
@@ -44,6 +47,8 @@ class BenchConfig:
     """Untimed env steps first (also lets resets spread out)."""
     terrain: str = "grid"
     """"grid" (the curriculum grid) or "flat"."""
+    leg_collisions: bool = True
+    """Keep the thigh/calf collision geoms (the collision penalty's input); off measures their cost."""
     startup: bool = True
     """Also measure start-up with a cold and a warm kernel cache, in fresh processes."""
     startup_num_envs: int = 4096
@@ -79,15 +84,41 @@ def _graph_or_call(fn, device: wp.Device):
     return lambda: wp.capture_launch(graph)
 
 
-def env_config(num_envs: int, terrain: str) -> EnvConfig:
+def env_config(num_envs: int, terrain: str, leg_collisions: bool = True) -> EnvConfig:
     cfg = EnvConfig(num_envs=num_envs)
-    return dataclasses.replace(cfg, terrain=dataclasses.replace(cfg.terrain, kind=terrain))
+    return dataclasses.replace(
+        cfg,
+        terrain=dataclasses.replace(cfg.terrain, kind=terrain),
+        sim=dataclasses.replace(cfg.sim, leg_collisions=leg_collisions),
+    )
 
 
-def measure(num_envs: int, steps: int, warmup: int, terrain: str, device: str | None) -> dict:
+class StageTimer:
+    """CUDA events around the env's two graphs (physics | rest), one triple per step."""
+
+    def __init__(self, steps: int, device: wp.Device):
+        self.events = [[wp.Event(device, enable_timing=True) for _ in range(3)] for _ in range(steps)]
+        self.i = 0
+
+    def record(self, k: int) -> None:
+        wp.record_event(self.events[self.i][k])
+        if k == 2:
+            self.i += 1
+
+    def totals_ms(self) -> tuple[float, float]:
+        """Summed (physics, rest) milliseconds over the recorded steps."""
+        ev = self.events[: self.i]
+        phys = sum(wp.get_event_elapsed_time(e[0], e[1]) for e in ev)
+        rest = sum(wp.get_event_elapsed_time(e[1], e[2]) for e in ev)
+        return phys, rest
+
+
+def measure(
+    num_envs: int, steps: int, warmup: int, terrain: str, device: str | None, legs: bool = True
+) -> dict:
     """One row of the table."""
     t0 = time.perf_counter()
-    env = Go2Env(env_config(num_envs, terrain), device=device)
+    env = Go2Env(env_config(num_envs, terrain, legs), device=device)
     build = time.perf_counter() - t0
     dev = env.wp_device
     t1 = time.perf_counter()
@@ -107,24 +138,45 @@ def measure(num_envs: int, steps: int, warmup: int, terrain: str, device: str | 
 
     for _ in range(warmup):
         full_step()
+    # 1. The env step as a user runs it: wall clock over `steps` steps.
     env_step = _time(full_step, steps, dev)
-    with wp.ScopedDevice(dev):
-        physics = _time(_graph_or_call(env._physics, dev), steps, dev)
-
-        def rest():
-            env._rewards_and_terminations()
-            env._reset_done()
-            env._observe()
-            env._advance()
-
-        kernels = _time(_graph_or_call(rest, dev), steps, dev)
-
-        def raw():
-            for _ in range(env.cfg.sim.decimation):
-                mjw.step(env.m, env.d)
-
-        raw_step = _time(_graph_or_call(raw, dev), steps, dev)
+    # 2. The same steps split in place: physics graph vs the rest (CUDA events), torch alone.
+    if dev.is_cuda:
+        env.stage_timer = StageTimer(steps, dev)
+        for _ in range(steps):
+            full_step()
+        phys_ms, rest_ms = env.stage_timer.totals_ms()
+        env.stage_timer = None
+        physics, kernels = phys_ms / 1e3 / steps, rest_ms / 1e3 / steps
+    else:
+        with wp.ScopedDevice(dev):
+            physics = _time(env._physics, steps, dev)
+            kernels = _time(env._post_physics, steps, dev)
     torch_time = _time(torch_side, steps, dev)
+
+    # 3. Raw physics ceiling: decimation x mujoco_warp.step alone (no PD kernel), replayed on the
+    # env's own states (interleaved with env steps, which keep resetting fallen robots), so the
+    # contact load is the one the env sees.
+    def raw():
+        for _ in range(env.cfg.sim.decimation):
+            mjw.step(env.m, env.d)
+
+    with wp.ScopedDevice(dev):
+        raw_fn = _graph_or_call(raw, dev)
+        raw_total = 0.0
+        for _ in range(steps):
+            full_step()
+            if dev.is_cuda:
+                a, b = wp.Event(dev, enable_timing=True), wp.Event(dev, enable_timing=True)
+                wp.record_event(a)
+                raw_fn()
+                wp.record_event(b)
+                raw_total += wp.get_event_elapsed_time(a, b) / 1e3
+            else:
+                t = time.perf_counter()
+                raw_fn()
+                raw_total += time.perf_counter() - t
+        raw_step = raw_total / steps
     return {
         "num_envs": num_envs,
         "env_steps_per_s": num_envs / env_step,
@@ -132,13 +184,14 @@ def measure(num_envs: int, steps: int, warmup: int, terrain: str, device: str | 
         "raw_physics_steps_per_s": num_envs * env.cfg.sim.decimation / raw_step,
         "share_of_raw": raw_step / env_step,
         "ms_env_step": 1e3 * env_step,
+        "ms_raw_physics": 1e3 * raw_step,
         "ms_physics": 1e3 * physics,
         "ms_kernels": 1e3 * kernels,
         "ms_torch": 1e3 * torch_time,
         "s_terrain": env.startup_seconds["terrain"],
         "s_build": build,
         "s_first_step": first_step,
-        "nacon_max_seen": int(env.d.nacon.numpy()[0]),
+        "contacts_per_env": float(env.d.nacon.numpy()[0]) / num_envs,
     }
 
 
@@ -167,16 +220,17 @@ def main(cfg: BenchConfig) -> list[dict]:
     )
     rows = []
     for n in cfg.num_envs:
-        row = measure(n, cfg.steps, cfg.warmup, cfg.terrain, str(device))
+        row = measure(n, cfg.steps, cfg.warmup, cfg.terrain, str(device), cfg.leg_collisions)
         rows.append(row)
         print(
             f"num_envs {n:>6}  env {row['env_steps_per_s']:>12,.0f} steps/s   raw physics "
             f"{row['raw_env_steps_per_s']:>12,.0f} env steps/s "
             f"({row['raw_physics_steps_per_s']:,.0f} physics steps/s)   env/raw {row['share_of_raw']:.2f}\n"
-            f"{'':16}per env step: total {row['ms_env_step']:.3f} ms = physics {row['ms_physics']:.3f} + "
-            f"kernels {row['ms_kernels']:.3f} + torch {row['ms_torch']:.3f} (each timed alone)\n"
+            f"{'':16}per env step {row['ms_env_step']:.3f} ms: physics graph {row['ms_physics']:.3f} + "
+            f"project kernels {row['ms_kernels']:.3f} (in place) + torch {row['ms_torch']:.3f} (alone); "
+            f"raw mujoco_warp.step x decimation {row['ms_raw_physics']:.3f}\n"
             f"{'':16}build {row['s_build']:.1f} s (terrain {row['s_terrain']:.1f} s), "
-            f"first step {row['s_first_step']:.1f} s, contacts in use {row['nacon_max_seen']}",
+            f"first step {row['s_first_step']:.1f} s, contacts per env {row['contacts_per_env']:.1f}",
             flush=True,
         )
     result = {"device": device.name, "rows": rows}

@@ -71,7 +71,9 @@ class Go2Env(VecEnv):
             self._build_model()
             self._allocate_buffers()
             self.startup_seconds["model"] = time.perf_counter() - t1
-        self.graph = None
+        self.graphs = None
+        self.stage_timer = None
+        """Optional StageTimer: records CUDA events around the physics and post-physics graphs."""
         self.use_graph = True
         """Replay the step as a CUDA graph (on CUDA); False launches every kernel each step."""
         self._steps_eager = 0
@@ -87,8 +89,10 @@ class Go2Env(VecEnv):
         cfg, mjm, n = self.cfg, self.mjm, self.num_envs
         batch = {"geom_friction": n, "body_mass": n, "body_ipos": n}
         self.m = mjw.put_model(mjm, batch_sizes=batch)
-        # A few Newton iterations per step are a deliberate budget (go2.xml): not worth a print.
-        self.m.opt.warn_overflow &= ~(mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS)
+        # Printing stays on only for the shared contact buffer running full (a sizing problem of the
+        # whole run). A few Newton iterations are a deliberate budget (go2.xml), and per-world
+        # overflows are detected, reset and counted by the termination kernel instead.
+        self.m.opt.warn_overflow = int(mjw.OverflowType.BROADPHASE | mjw.OverflowType.NARROWPHASE)
         self.d = mjw.make_data(mjm, nworld=n, nconmax=cfg.sim.nconmax, njmax=cfg.sim.njmax)
         sc = self.scene
         self.base_body = mjm.body(go2.BASE_BODY).id
@@ -554,12 +558,15 @@ class Go2Env(VecEnv):
             self.step_count,
         )
 
-    def _step_device(self):
-        self._physics()
+    def _post_physics(self):
         self._rewards_and_terminations()
         self._reset_done()
         self._observe()
         self._advance()
+
+    def _step_device(self):
+        self._physics()
+        self._post_physics()
 
     # ----------------------------------------------------------------------------------------------
     # VecEnv
@@ -581,15 +588,27 @@ class Go2Env(VecEnv):
         clip = self.cfg.control.clip_actions
         torch.clamp(actions.detach(), -clip, clip, out=self._actions_t)
         with wp.ScopedDevice(self.wp_device):
-            if self.graph is not None:
-                wp.capture_launch(self.graph)
+            if self.graphs is not None:
+                timer = self.stage_timer
+                if timer is not None:
+                    timer.record(0)
+                wp.capture_launch(self.graphs[0])
+                if timer is not None:
+                    timer.record(1)
+                wp.capture_launch(self.graphs[1])
+                if timer is not None:
+                    timer.record(2)
             elif self.wp_device.is_cuda and self.use_graph and self._steps_eager > 0:
                 # Every kernel (MuJoCo Warp's generated ones too) was loaded by the eager first step,
-                # so the capture only records launches; it does not execute them.
-                with wp.ScopedCapture() as capture:
-                    self._step_device()
-                self.graph = capture.graph
-                wp.capture_launch(self.graph)
+                # so the captures only record launches. Two graphs, physics and the rest, so that a
+                # benchmark can time the stages in place; replaying both costs one extra launch.
+                with wp.ScopedCapture() as physics:
+                    self._physics()
+                with wp.ScopedCapture() as rest:
+                    self._post_physics()
+                self.graphs = (physics.graph, rest.graph)
+                wp.capture_launch(self.graphs[0])
+                wp.capture_launch(self.graphs[1])
             else:
                 self._step_device()
                 self._steps_eager += 1
