@@ -1,43 +1,149 @@
-"""gimwarp's main job.
+"""Train a GIMloco (or baseline) policy for the Go2 on MuJoCo Warp with rsl-rl.
 
-Training (GIM estimator + dual-branch policy + PPO on rsl-rl) arrives with the learning issue; until
-then this runs the real simulation that exists: N Go2s standing under the project's PD kernel in
-MuJoCo Warp on the chosen device, printing physics and env steps/s. There is no training loop here
-yet, and nothing pretends to be one.
+    python train.py --variant gimloco --num-envs 4096 --max-iterations 2000 --seed 1 --device cuda
+    python train.py --device cpu                       # small CPU configuration, a few minutes
+    python train.py --resume logs/gimloco/<run>/model_500.pt --max-iterations 500
 
-    python train.py                      # CUDA if present (4096 envs), else a small CPU run
-    python train.py --num-envs 16384 --seconds 10 --device cuda
+Writes into <log-dir>/<variant>/<run-name>/: config.yaml (the resolved TrainConfig), rsl-rl's
+TensorBoard logs, checkpoints model_<it>.pt (atomic; every --save-interval iterations, at the end
+and on Ctrl-C), and at the end the deployable policy (policy.onnx, policy.pt, gim.json).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
+import sys
+import time
 
+import torch
 import tyro
 import warp as wp
 
-from gimwarp import stand
+from gimwarp.config import replace, validate
+from gimwarp.config_io import from_dict, save_yaml, to_dict
+from gimwarp.train_config import VARIANTS, TrainConfig, apply_variant, rsl_rl_config
 
 
 @dataclasses.dataclass
 class TrainArgs:
+    variant: str = "gimloco"
+    """One of gimloco, gimloco_no_gim_input, gimloco_no_onestep, himloco, himloco_tcn, ppo."""
     num_envs: int | None = None
-    """Number of robots; None: 4096 on CUDA, 16 on CPU (a run of about a minute on a laptop)."""
-    seconds: float | None = None
-    """Simulated seconds; None: 10 on CUDA, 2 on CPU."""
+    """Parallel envs; None: 4096 on CUDA, 32 on CPU."""
+    max_iterations: int | None = None
+    """Learning iterations; None: 2000 on CUDA, 6 on CPU."""
+    seed: int = 1
+    """Seed of the terrain, the env's draws and torch."""
     device: str | None = None
-    """Warp device ("cpu", "cuda", "cuda:N"); None: CUDA when present, else CPU."""
+    """"cuda", "cuda:N" or "cpu"; None: CUDA when present."""
+    terrain: str = "grid"
+    """"grid" (curriculum) or "flat"."""
+    num_steps_per_env: int = 24
+    """Rollout length per iteration."""
+    save_interval: int = 50
+    """Iterations between checkpoints."""
+    resume: str | None = None
+    """Checkpoint to continue from (its saved config is used; this run's iteration budget is added)."""
+    log_dir: str = "logs"
+    """Root folder of the runs."""
+    run_name: str = ""
+    """Run folder name; empty: a timestamp with the seed."""
+    export: bool = True
+    """Export the policy (ONNX, TorchScript, GIM matrices) at the end."""
 
 
-def main(args: TrainArgs) -> None:
-    device = wp.get_device(args.device)
-    on_gpu = device.is_cuda
-    num_envs = args.num_envs or (4096 if on_gpu else 16)
-    seconds = args.seconds or (10.0 if on_gpu else 2.0)
-    if not on_gpu:
-        print(f"No GPU selected: running the small CPU configuration ({num_envs} envs, {seconds} s).")
-    print("Training arrives with the learning issue; this job simulates standing Go2s under the PD law.")
-    stand.main(stand.StandConfig(num_envs=num_envs, seconds=seconds, device=str(device)))
+def _fail(flag: str, value, allowed: str) -> ValueError:
+    return ValueError(f"--{flag.replace('_', '-')} = {value!r} is invalid: allowed {allowed}")
+
+
+def build_config(args: TrainArgs, on_gpu: bool) -> TrainConfig:
+    """The TrainConfig of these arguments (validated, before any device work)."""
+    if args.variant not in VARIANTS:
+        raise _fail("variant", args.variant, ", ".join(VARIANTS))
+    if args.terrain not in ("grid", "flat"):
+        raise _fail("terrain", args.terrain, "grid, flat")
+    for name in ("num_envs", "max_iterations"):
+        v = getattr(args, name)
+        if v is not None and v < (0 if name == "max_iterations" else 1):
+            raise _fail(name, v, ">= 1" if name == "num_envs" else ">= 0")
+    if args.num_steps_per_env < 1:
+        raise _fail("num_steps_per_env", args.num_steps_per_env, ">= 1")
+    if args.save_interval < 1:
+        raise _fail("save_interval", args.save_interval, ">= 1")
+    cfg = TrainConfig(
+        variant=args.variant, num_steps_per_env=args.num_steps_per_env, save_interval=args.save_interval
+    )
+    num_envs = args.num_envs or (4096 if on_gpu else 32)
+    cfg = replace(cfg, **{"env.num_envs": num_envs, "env.seed": args.seed, "env.terrain.kind": args.terrain})
+    if not on_gpu and args.num_envs is None:
+        # A CPU run that finishes in minutes: a 4 x 5 grid of smaller tiles.
+        grid = dataclasses.replace(cfg.env.terrain.grid, rows=4, cols=5, border=5.0, tile_size=(6.0, 6.0))
+        cfg = replace(cfg, **{"env.terrain.grid": grid})
+    cfg = dataclasses.replace(
+        cfg,
+        max_iterations=args.max_iterations if args.max_iterations is not None else (2000 if on_gpu else 6),
+    )
+    cfg = apply_variant(cfg)
+    validate(cfg.env)
+    return cfg
+
+
+def resolve_device(name: str | None) -> wp.Device:
+    try:
+        return wp.get_device(name)
+    except (ValueError, RuntimeError) as err:
+        raise _fail(
+            "device", name, f"cpu or one of {[str(d) for d in wp.get_cuda_devices()] or 'no CUDA device'}"
+        ) from err
+
+
+def main(args: TrainArgs) -> str:
+    device = resolve_device(args.device)
+    if args.resume:
+        if not os.path.isfile(args.resume):
+            raise _fail("resume", args.resume, "an existing checkpoint file")
+        saved = torch.load(args.resume, weights_only=False, map_location="cpu")["config"]
+        cfg = from_dict(TrainConfig, saved)
+        if args.max_iterations is not None:
+            cfg = dataclasses.replace(cfg, max_iterations=args.max_iterations)
+        cfg = apply_variant(cfg)
+        validate(cfg.env)
+    else:
+        cfg = build_config(args, device.is_cuda)
+    if not device.is_cuda:
+        print(
+            f"No GPU in use: small CPU configuration ({cfg.env.num_envs} envs, {cfg.max_iterations} iterations)."
+        )
+    torch.manual_seed(cfg.env.seed)
+    run_name = args.run_name or time.strftime("%Y-%m-%d_%H-%M-%S") + f"_seed{cfg.env.seed}"
+    log_dir = os.path.join(args.log_dir, cfg.variant, run_name)
+    os.makedirs(log_dir, exist_ok=True)
+    save_yaml(cfg, os.path.join(log_dir, "config.yaml"))
+
+    from gimwarp.env import Go2Env
+    from gimwarp.runner import GIMRunner
+
+    env = Go2Env(cfg.env, device=str(device))
+    env.log_interval = cfg.num_steps_per_env
+    runner = GIMRunner(env, rsl_rl_config(cfg, run_name), log_dir, str(env.device), to_dict(cfg))
+    if args.resume:
+        runner.load(args.resume)
+        print(f"Resumed {args.resume}: continuing at iteration {runner.current_learning_iteration}")
+    try:
+        runner.learn(num_learning_iterations=cfg.max_iterations)
+    except KeyboardInterrupt:
+        path = runner.checkpoint_path(f"model_{runner.current_learning_iteration}.pt")
+        runner.save(path)
+        print(f"\nInterrupted: saved {path}; continue with --resume {path}", file=sys.stderr)
+        raise
+    final = runner.checkpoint_path()
+    if args.export and os.path.isfile(final):
+        from gimwarp.export import export_checkpoint
+
+        for p in export_checkpoint(final):
+            print(f"exported {p}")
+    return final
 
 
 if __name__ == "__main__":

@@ -644,6 +644,51 @@ class Go2Env(VecEnv):
         )
 
     # ----------------------------------------------------------------------------------------------
+    # Checkpointing
+
+    # MuJoCo Warp data that persists from one step to the next (everything else is recomputed from
+    # these by the next mujoco_warp.step); the env's own buffers are saved whole.
+    _PERSISTENT_DATA = (
+        "qpos",
+        "qvel",
+        "act",
+        "ctrl",
+        "qacc_warmstart",
+        "qfrc_applied",
+        "xfrc_applied",
+        "time",
+        "overflow",
+        "xpos",
+        "subtree_com",
+        "cvel",
+        "nacon",
+    )
+
+    def _state_arrays(self) -> dict[str, wp.array]:
+        arrays = {f"d.{k}": getattr(self.d, k) for k in self._PERSISTENT_DATA}
+        arrays.update({f"gim.{k}": v for k, v in vars(self.gim).items() if isinstance(v, wp.array)})
+        arrays.update({k: v for k, v in vars(self).items() if isinstance(v, wp.array)})
+        return arrays
+
+    def state_dict(self) -> dict:
+        """Everything the next step depends on, as host numpy arrays (plus the log counter)."""
+        out = {k: v.numpy().copy() for k, v in self._state_arrays().items()}
+        out["_steps_since_log"] = self._steps_since_log
+        return out
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore state_dict() output into the existing device buffers (graphs stay valid)."""
+        arrays = self._state_arrays()
+        missing = set(arrays) - set(state)
+        if missing:
+            raise ValueError(f"env state is missing {sorted(missing)} (saved by another version or config?)")
+        for k, arr in arrays.items():
+            if tuple(state[k].shape) != tuple(arr.numpy().shape):
+                raise ValueError(f"env state {k!r} has shape {state[k].shape}, this env {arr.shape}")
+            arr.assign(state[k])
+        self._steps_since_log = int(state["_steps_since_log"])
+
+    # ----------------------------------------------------------------------------------------------
     # Logging (device reductions; the host reads them once per log interval)
 
     def episode_log(self) -> dict[str, torch.Tensor]:

@@ -1,20 +1,99 @@
-"""PPO on rsl-rl, adapted to an env whose observations are zero-copy views.
+"""PPO on rsl-rl with the GIM / HIMloco estimator trained beside it, for zero-copy observations.
 
-rsl-rl's PPO.act keeps a reference to the observation TensorDict and copies it into the rollout
-storage only after env.step; gimwarp's env overwrites those views in place during the step, so the
-stored observation would be the next one. `act` here takes the snapshot first: one device copy of
-the observation groups per step, the copy the storage makes anyway.
+Two changes to rsl-rl's PPO, both by extension (no fork):
+- Observation snapshots. rsl-rl's PPO.act keeps a reference to the observation TensorDict and
+  copies it into the rollout storage only after env.step; gimwarp's env overwrites those views in
+  place during the step, so `act` snapshots them first (the one copy the storage makes anyway).
+  The snapshot's "estimator_target" group is then replaced by the NEXT step's target (computed by
+  the env before any reset, so a reset env's target is its pre-reset state), so every stored
+  transition carries what its estimator regresses onto.
+- The estimator. When the actor has one (gimwarp.models.GIMActor), it is trained once per PPO
+  minibatch with its own Adam at the current PPO learning rate (velocity MSE + swapped prediction),
+  gradient-norm clip 10; its losses and the velocity-estimation error are logged.
 """
 
 from __future__ import annotations
 
 import torch
-from rsl_rl.algorithms import PPO as RslPPO
+from rsl_rl.algorithms import PPO
 from tensordict import TensorDict
 
 
-class PPO(RslPPO):
-    """rsl-rl PPO that snapshots the observations it is given before the env overwrites them."""
+class GIMPPO(PPO):
+    """rsl-rl PPO + the estimator update (HIMloco's recipe), for gimwarp's env."""
+
+    def __init__(self, actor, critic, storage, estimator_max_grad_norm: float = 10.0, **kwargs):
+        super().__init__(actor, critic, storage, **kwargs)
+        self.estimator = getattr(self._raw_actor, "estimator", None)
+        self.estimator_max_grad_norm = estimator_max_grad_norm
+        if self.estimator is not None:
+            self.estimator_group = self._raw_actor.estimator_group
+            self.estimator_optimizer = torch.optim.Adam(self.estimator.parameters(), lr=self.learning_rate)
 
     def act(self, obs: TensorDict) -> torch.Tensor:
         return super().act(obs.clone())
+
+    def process_env_step(self, obs: TensorDict, rewards, dones, extras) -> None:
+        if "estimator_target" in obs.keys():
+            # copied into the storage by the parent before the next env.step overwrites it
+            self.transition.observations["estimator_target"] = obs["estimator_target"]
+        super().process_env_step(obs, rewards, dones, extras)
+
+    def update(self) -> dict[str, float]:
+        if self.estimator is None:
+            return super().update()
+        sums: dict[str, torch.Tensor | float] = {
+            "estimator_velocity": 0.0,
+            "estimator_swap": 0.0,
+            "velocity_error_mps": 0.0,
+        }
+        parent_generator = self.storage.mini_batch_generator
+        count = 0
+
+        def with_estimator_step(num_mini_batches, num_epochs=8):
+            nonlocal count
+            for batch in parent_generator(num_mini_batches, num_epochs):
+                for key, value in self._update_estimator(batch.observations).items():
+                    sums[key] += value
+                count += 1
+                yield batch
+
+        # The parent's update loop stays untouched: its minibatches pass through the estimator step.
+        self.storage.mini_batch_generator = with_estimator_step
+        try:
+            loss_dict = super().update()
+        finally:
+            del self.storage.mini_batch_generator
+        # one host read for all minibatches (the estimator step itself never synchronises)
+        loss_dict.update({k: float(v) / max(count, 1) for k, v in sums.items()})
+        return loss_dict
+
+    def _update_estimator(self, obs: TensorDict) -> dict[str, torch.Tensor]:
+        for group in self.estimator_optimizer.param_groups:
+            group["lr"] = self.learning_rate
+        losses = self.estimator.loss(obs[self.estimator_group], obs["estimator_target"])
+        self.estimator_optimizer.zero_grad()
+        losses["total"].backward()
+        torch.nn.utils.clip_grad_norm_(self.estimator.parameters(), self.estimator_max_grad_norm)
+        self.estimator_optimizer.step()
+        self.estimator.normalize_prototypes()
+        velocity = losses["velocity"].detach()
+        # targets are lin_vel * 2, so the RMS error in m/s is sqrt(mse) / 2
+        return {
+            "estimator_velocity": velocity,
+            "estimator_swap": losses["swap"].detach(),
+            "velocity_error_mps": velocity.sqrt() / 2.0,
+        }
+
+    def save(self) -> dict:
+        saved = super().save()
+        if self.estimator is not None:
+            saved["estimator_optimizer_state_dict"] = self.estimator_optimizer.state_dict()
+        return saved
+
+    def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
+        result = super().load(loaded_dict, load_cfg, strict)
+        if self.estimator is not None and "estimator_optimizer_state_dict" in loaded_dict:
+            if load_cfg is None or load_cfg.get("optimizer"):
+                self.estimator_optimizer.load_state_dict(loaded_dict["estimator_optimizer_state_dict"])
+        return result

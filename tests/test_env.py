@@ -168,7 +168,7 @@ def test_rsl_rl_runner_takes_steps_with_the_env(device, tmp_path):
         "num_steps_per_env": 4,
         "save_interval": 100,
         "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
-        "algorithm": {"class_name": "gimwarp.ppo:PPO", "num_learning_epochs": 1, "num_mini_batches": 2},
+        "algorithm": {"class_name": "gimwarp.ppo:GIMPPO", "num_learning_epochs": 1, "num_mini_batches": 2},
         "actor": {
             "class_name": "MLPModel",
             "hidden_dims": [32],

@@ -1,0 +1,144 @@
+"""Export a trained policy for deployment: ONNX, TorchScript, and the GIM observer's matrices.
+
+    python -m gimwarp.export --checkpoint logs/gimloco/<run>/model_2000.pt [--out-dir DIR]
+
+The exported network maps ONE input vector, the concatenation of the actor's observation groups in
+`input_layout` order (gimloco: o_t (45) then eta_T (450)), to the 12 joint-target actions (mean,
+deterministic). The estimator runs inside it. The GIM update is NOT inside: eta_T is an input that
+the robot computes each 50 Hz step from o_t with the matrices in gim.json (window form
+eta_T = sum_i W[:, i] * o_{t-i} per channel, or the recursion eta = A eta + B o_t without window),
+exactly as kernels/gim.py does in training. gim.json also records the observation scales, default
+joint angles, action scale, PD gains and joint order the policy was trained with.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+import torch
+from rsl_rl.utils.utils import resolve_class
+from tensordict import TensorDict
+
+from assets import go2
+from gimwarp.config_io import atomic_write_text, from_dict
+from gimwarp.train_config import TrainConfig, rsl_rl_config
+from kernels.gim import gim_matrices, window_weights
+from kernels.observations import NUM_ACTOR_OBS, NUM_CRITIC_OBS, NUM_ESTIMATOR_TARGET
+
+
+def example_observations(cfg: TrainConfig, batch: int = 1) -> TensorDict:
+    """Zero observations with the env's group shapes (builds models without an env)."""
+    o = cfg.env.observations
+    dims = {
+        "policy": NUM_ACTOR_OBS,
+        "critic": NUM_CRITIC_OBS,
+        "gim": NUM_ACTOR_OBS * o.gim_dim,
+        "history": NUM_ACTOR_OBS * o.history_length,
+        "estimator_target": NUM_ESTIMATOR_TARGET,
+    }
+    return TensorDict({k: torch.zeros(batch, d) for k, d in dims.items()}, batch_size=[batch])
+
+
+def build_actor(cfg: TrainConfig):
+    """The actor model of a TrainConfig, on the CPU, untrained."""
+    rcfg = rsl_rl_config(cfg)
+    actor_class, actor_cfg = resolve_class(rcfg["actor"])
+    return actor_class(example_observations(cfg), rcfg["obs_groups"], "actor", 12, **actor_cfg), rcfg
+
+
+def load_actor(checkpoint: str):
+    """(actor with trained weights, TrainConfig, rsl-rl config) from a checkpoint."""
+    loaded = torch.load(checkpoint, weights_only=False, map_location="cpu")
+    cfg = from_dict(TrainConfig, loaded["config"])
+    actor, rcfg = build_actor(cfg)
+    actor.load_state_dict(loaded["actor_state_dict"])
+    actor.eval()
+    return actor, cfg, rcfg
+
+
+def deployment_info(cfg: TrainConfig, rcfg: dict) -> dict:
+    o = cfg.env.observations
+    _, _, A, B = gim_matrices(o.gim_dim, o.gim_eigenvalue, 1.0)
+    example = example_observations(cfg)
+    groups = rcfg["obs_groups"]["actor"]
+    info = {
+        "variant": cfg.variant,
+        "input_layout": [[name, int(example[name].shape[1])] for name in groups],
+        "output": "12 actions; joint target = default_joint_pos + action_scale * action",
+        "joint_order": list(go2.JOINT_NAMES),
+        "default_joint_pos": go2.DEFAULT_JOINT_POS.tolist(),
+        "action_scale": cfg.env.control.action_scale,
+        "kp": cfg.env.control.kp,
+        "kd": cfg.env.control.kd,
+        "policy_dt": cfg.env.sim.decimation * 0.005,
+        "observation": {
+            "layout": "cmd*scale(3), ang_vel*scale(3), projected_gravity(3), (q-q0)*scale(12), qd*scale(12), "
+            "previous_action(12)",
+            "command_scale": list(o.command_scale),
+            "ang_vel_scale": o.ang_vel_scale,
+            "dof_pos_scale": o.dof_pos_scale,
+            "dof_vel_scale": o.dof_vel_scale,
+            "clip": o.clip,
+        },
+        "gim": {
+            "channels": NUM_ACTOR_OBS,
+            "dim": o.gim_dim,
+            "eigenvalue": o.gim_eigenvalue,
+            "window": o.gim_window,
+            "dt": 1.0,
+            "layout": "channel-major: channel c at columns c*dim .. c*dim+dim-1; state covers o_t..o_{t-T+1}",
+            "reset": o.gim_reset_mode,
+            "A": A.tolist(),
+            "B": B.tolist(),
+        },
+    }
+    if o.gim_window is not None:
+        info["gim"]["W"] = window_weights(A, B, o.gim_window).tolist()
+    return info
+
+
+def export_checkpoint(checkpoint: str, out_dir: str | None = None) -> list[str]:
+    """Write policy.onnx, policy.pt (TorchScript) and gim.json beside the checkpoint (or in out_dir)."""
+    actor, cfg, rcfg = load_actor(checkpoint)
+    out_dir = out_dir or os.path.dirname(os.path.abspath(checkpoint))
+    os.makedirs(out_dir, exist_ok=True)
+    onnx_path = os.path.join(out_dir, "policy.onnx")
+    jit_path = os.path.join(out_dir, "policy.pt")
+    info_path = os.path.join(out_dir, "gim.json")
+    onnx_model = actor.as_onnx(verbose=False)
+    onnx_model.eval()
+    tmp = onnx_path + ".tmp"
+    torch.onnx.export(
+        onnx_model,
+        onnx_model.get_dummy_inputs(),
+        tmp,
+        export_params=True,
+        opset_version=18,
+        input_names=onnx_model.input_names,
+        output_names=onnx_model.output_names,
+        dynamo=False,
+    )
+    os.replace(tmp, onnx_path)
+    scripted = torch.jit.script(actor.as_jit())
+    scripted.save(jit_path + ".tmp")
+    os.replace(jit_path + ".tmp", jit_path)
+    atomic_write_text(info_path, json.dumps(deployment_info(cfg, rcfg), indent=1))
+    return [onnx_path, jit_path, info_path]
+
+
+@dataclasses.dataclass
+class ExportArgs:
+    checkpoint: str
+    """A model_<it>.pt written by train.py."""
+    out_dir: str | None = None
+    """Folder for the exported files; None: beside the checkpoint."""
+
+
+if __name__ == "__main__":
+    import tyro
+
+    args = tyro.cli(ExportArgs)
+    for path in export_checkpoint(args.checkpoint, args.out_dir):
+        print(path)

@@ -1,0 +1,80 @@
+"""rsl-rl's OnPolicyRunner with checkpoints that survive anything: atomic writes, the env's device
+state and the random generators inside, and resume that continues the iteration count.
+
+A checkpoint holds rsl-rl's model/optimiser dicts, the iteration it completed, the resolved
+TrainConfig, every Warp buffer the env steps from (MuJoCo Warp's persistent data, observations,
+GIM and history, curricula, counters) and the torch generators, so that on CPU a resumed run equals
+an uninterrupted one bit for bit.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+import torch
+from rsl_rl.runners import OnPolicyRunner
+
+
+def atomic_torch_save(obj, path: str) -> None:
+    """torch.save through a temporary file in the same folder and os.replace: a crash mid-write
+    leaves the previous checkpoint intact."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".pt")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def rng_state() -> dict:
+    state = {"torch": torch.get_rng_state()}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def set_rng_state(state: dict) -> None:
+    torch.set_rng_state(state["torch"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+class GIMRunner(OnPolicyRunner):
+    """OnPolicyRunner + env state in checkpoints, atomic saves, resume at the next iteration."""
+
+    def __init__(self, env, train_cfg: dict, log_dir: str | None, device: str, resolved_config: dict):
+        super().__init__(env, train_cfg, log_dir=log_dir, device=device)
+        self.resolved_config = resolved_config
+
+    def save(self, path: str, infos: dict | None = None) -> None:
+        saved = self.alg.save()
+        saved["iter"] = self.current_learning_iteration
+        saved["infos"] = infos
+        saved["config"] = self.resolved_config
+        saved["env_state"] = self.env.state_dict()
+        saved["rng"] = rng_state()
+        atomic_torch_save(saved, path)
+        self.logger.save_model(path, self.current_learning_iteration)
+
+    def load(self, path: str, load_cfg: dict | None = None, strict: bool = True, map_location=None) -> dict:
+        loaded = torch.load(path, weights_only=False, map_location=map_location)
+        if self.alg.load(loaded, load_cfg, strict):
+            # The checkpoint's iteration is complete: continue with the next one.
+            self.current_learning_iteration = loaded["iter"] + 1
+        if "env_state" in loaded:
+            self.env.load_state_dict(loaded["env_state"])
+        if "rng" in loaded:
+            set_rng_state(loaded["rng"])
+        return loaded.get("infos")
+
+    def checkpoint_path(self, name: str | None = None) -> str:
+        name = name or f"model_{self.current_learning_iteration}.pt"
+        return os.path.join(self.logger.log_dir, name)
