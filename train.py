@@ -112,9 +112,8 @@ def main(args: TrainArgs) -> str:
     else:
         cfg = build_config(args, device.is_cuda)
     if not device.is_cuda:
-        print(
-            f"No GPU in use: small CPU configuration ({cfg.env.num_envs} envs, {cfg.max_iterations} iterations)."
-        )
+        n, it = cfg.env.num_envs, cfg.max_iterations
+        print(f"No GPU in use: small CPU configuration ({n} envs, {it} iterations).")
     torch.manual_seed(cfg.env.seed)
     run_name = args.run_name or time.strftime("%Y-%m-%d_%H-%M-%S") + f"_seed{cfg.env.seed}"
     log_dir = os.path.join(args.log_dir, cfg.variant, run_name)

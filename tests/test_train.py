@@ -1,0 +1,114 @@
+"""train.py end to end on the CPU: every variant trains, checkpoints resume exactly, bad flags fail
+early, and the exported policy matches the trained actor."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+import train
+from gimwarp.train_config import VARIANTS
+from tests.test_env import SMALL_GRID
+
+
+def _args(tmp_path, **kw) -> train.TrainArgs:
+    base = dict(
+        num_envs=8,
+        max_iterations=2,
+        num_steps_per_env=6,
+        save_interval=1,
+        device="cpu",
+        log_dir=str(tmp_path),
+        run_name="run",
+        export=False,
+    )
+    base.update(kw)
+    return train.TrainArgs(**base)
+
+
+@pytest.fixture(autouse=True)
+def small_grid(monkeypatch):
+    """Every run here uses a 2 x 3 grid of small tiles (the default grid takes longer to build)."""
+    original = train.build_config
+
+    def build(args, on_gpu):
+        cfg = original(args, on_gpu)
+        terrain = dataclasses.replace(cfg.env.terrain, grid=SMALL_GRID)
+        return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, terrain=terrain))
+
+    monkeypatch.setattr(train, "build_config", build)
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_every_variant_trains_with_finite_losses(tmp_path, variant):
+    final = train.main(_args(tmp_path, variant=variant))
+    ckpt = torch.load(final, weights_only=False)
+    assert ckpt["iter"] == 1
+    for name, tensor in ckpt["actor_state_dict"].items():
+        assert torch.isfinite(tensor).all(), name
+    if variant != "ppo":
+        assert "estimator_optimizer_state_dict" in ckpt
+    assert (tmp_path / variant / "run" / "config.yaml").is_file()
+
+
+def _params(path):
+    ckpt = torch.load(path, weights_only=False)
+    return {k: v.clone() for k, v in ckpt["actor_state_dict"].items()}, ckpt["iter"]
+
+
+def test_resume_equals_an_uninterrupted_run(tmp_path):
+    full = train.main(_args(tmp_path / "a", max_iterations=4))
+    part = train.main(_args(tmp_path / "b", max_iterations=2))
+    resumed = train.main(_args(tmp_path / "c", max_iterations=2, resume=part))
+    p_full, it_full = _params(full)
+    p_res, it_res = _params(resumed)
+    assert it_full == it_res == 3
+    for k in p_full:
+        assert torch.equal(p_full[k], p_res[k]), k
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "flag"),
+    [
+        ({"variant": "gim"}, "--variant"),
+        ({"num_envs": 0}, "--num-envs"),
+        ({"terrain": "moon"}, "--terrain"),
+        ({"num_steps_per_env": 0}, "--num-steps-per-env"),
+        ({"device": "tpu"}, "--device"),
+        ({"resume": "/no/such/model.pt"}, "--resume"),
+    ],
+)
+def test_bad_flags_fail_before_any_work(tmp_path, kwargs, flag):
+    with pytest.raises(ValueError, match=flag):
+        train.main(_args(tmp_path, **kwargs))
+
+
+@pytest.mark.parametrize("variant", ["gimloco", "himloco", "ppo"])
+def test_exported_onnx_matches_the_actor(tmp_path, variant):
+    import onnxruntime as ort
+
+    from gimwarp.export import export_checkpoint, load_actor
+
+    final = train.main(_args(tmp_path, variant=variant, max_iterations=1))
+    onnx_path, jit_path, info_path = export_checkpoint(final)
+    actor, _, rcfg = load_actor(final)
+    with open(info_path) as f:
+        info = json.load(f)
+    sizes = [d for _, d in info["input_layout"]]
+    x = torch.randn(5, sum(sizes))
+    with torch.no_grad():
+        expected = actor.as_onnx(verbose=False)(x).numpy()
+    session = ort.InferenceSession(onnx_path)
+    got = session.run(None, {session.get_inputs()[0].name: x.numpy()})[0]
+    np.testing.assert_allclose(got, expected, atol=1e-5, rtol=1e-5)
+    scripted = torch.jit.load(jit_path)
+    np.testing.assert_allclose(scripted(x).detach().numpy(), expected, atol=1e-5, rtol=1e-5)
+    # ... and both equal the trained actor's deterministic action on the same observation groups
+    groups = rcfg["obs_groups"]["actor"]
+    obs = TensorDict(dict(zip(groups, torch.split(x, sizes, dim=1), strict=True)), batch_size=[5])
+    with torch.no_grad():
+        direct = actor(obs).numpy()
+    np.testing.assert_allclose(direct, expected, atol=1e-5, rtol=1e-5)
