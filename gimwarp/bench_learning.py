@@ -1,0 +1,129 @@
+"""Per-iteration collection and learning time of each variant, measured in one run (Table IV).
+
+    python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 3
+    python -m gimwarp.bench_learning --device cpu --num-envs 16 --iterations 1 --variants gimloco ppo
+
+For each variant: the same env (num_envs, 24 steps per env), rsl-rl PPO through gimwarp's GIMPPO,
+one untimed warm-up iteration (JIT, graph capture, cuDNN autotuning), then `iterations` timed
+ones. Collection = policy inference + env steps + storage; learning = returns + PPO epochs (+ the
+estimator step per minibatch). Both are synchronised on the device before the clock is read.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+
+import torch
+import warp as wp
+
+from gimwarp.config import replace
+from gimwarp.train_config import VARIANTS, TrainConfig, apply_variant, rsl_rl_config
+
+
+@dataclasses.dataclass
+class BenchLearningConfig:
+    device: str | None = None
+    """Warp / torch device; None: CUDA when present."""
+    num_envs: int = 4096
+    """Parallel envs."""
+    num_steps_per_env: int = 24
+    """Rollout length."""
+    iterations: int = 3
+    """Timed iterations per variant (after one warm-up)."""
+    variants: tuple[str, ...] = VARIANTS
+    """Variants to measure."""
+    terrain: str = "grid"
+    """"grid" or "flat"."""
+    json_out: str | None = None
+    """Also write the table as JSON."""
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def measure_variant(variant: str, cfg: BenchLearningConfig) -> dict:
+    from rsl_rl.utils.utils import resolve_class
+
+    from gimwarp.env import Go2Env
+
+    tcfg = TrainConfig(variant=variant, num_steps_per_env=cfg.num_steps_per_env)
+    tcfg = replace(tcfg, **{"env.num_envs": cfg.num_envs, "env.terrain.kind": cfg.terrain})
+    tcfg = apply_variant(tcfg)
+    env = Go2Env(tcfg.env, device=cfg.device)
+    device = env.device
+    rcfg = rsl_rl_config(tcfg)
+    rcfg["multi_gpu"] = None
+    alg_class, _ = resolve_class(rcfg["algorithm"])
+    alg = alg_class.construct_algorithm(env.get_observations(), env, rcfg, str(device))
+    alg.train_mode()
+    obs = env.get_observations()
+    collect, learn = [], []
+    for it in range(cfg.iterations + 1):
+        _sync(device)
+        t0 = time.perf_counter()
+        with torch.inference_mode():
+            for _ in range(cfg.num_steps_per_env):
+                actions = alg.act(obs)
+                obs, rewards, dones, extras = env.step(actions)
+                alg.process_env_step(obs, rewards, dones, extras)
+            alg.compute_returns(obs)
+        _sync(device)
+        t1 = time.perf_counter()
+        alg.update()
+        _sync(device)
+        t2 = time.perf_counter()
+        if it > 0:  # iteration 0 compiles kernels, captures the graph and tunes cuDNN
+            collect.append(t1 - t0)
+            learn.append(t2 - t1)
+    c, lt = sum(collect) / len(collect), sum(learn) / len(learn)
+    steps = cfg.num_envs * cfg.num_steps_per_env
+    return {
+        "variant": variant,
+        "collection_s": c,
+        "learning_s": lt,
+        "env_steps_per_s_total": steps / (c + lt),
+        "env_steps_per_s_collection": steps / c,
+    }
+
+
+def main(cfg: BenchLearningConfig) -> list[dict]:
+    device = wp.get_device(cfg.device)
+    cfg = dataclasses.replace(cfg, device=str(device))
+    name = torch.cuda.get_device_name(device.ordinal) if device.is_cuda else "CPU"
+    print(
+        f"gimwarp.bench_learning  device {name}  num_envs {cfg.num_envs}  steps/env {cfg.num_steps_per_env}  "
+        f"timed iterations {cfg.iterations}  torch {torch.__version__}"
+    )
+    rows = []
+    for variant in cfg.variants:
+        row = measure_variant(variant, cfg)
+        rows.append(row)
+        print(
+            f"{variant:>22}  collection {row['collection_s']:7.3f} s  learning {row['learning_s']:7.3f} s  "
+            f"end-to-end {row['env_steps_per_s_total']:>10,.0f} env steps/s",
+            flush=True,
+        )
+    by_name = {r["variant"]: r for r in rows}
+    if "gimloco" in by_name and "himloco" in by_name:
+        print(
+            f"learning time gimloco / himloco = {by_name['gimloco']['learning_s'] / by_name['himloco']['learning_s']:.2f}"
+        )
+    if "gimloco" in by_name and "himloco_tcn" in by_name:
+        print(
+            f"learning time himloco_tcn / gimloco = "
+            f"{by_name['himloco_tcn']['learning_s'] / by_name['gimloco']['learning_s']:.1f}"
+        )
+    if cfg.json_out:
+        with open(cfg.json_out, "w") as f:
+            json.dump({"device": name, "config": dataclasses.asdict(cfg), "rows": rows}, f, indent=1)
+    return rows
+
+
+if __name__ == "__main__":
+    import tyro
+
+    main(tyro.cli(BenchLearningConfig))
