@@ -54,7 +54,7 @@ def measure_variant(variant: str, cfg: BenchLearningConfig) -> dict:
     tcfg = replace(tcfg, **{"env.num_envs": cfg.num_envs, "env.terrain.kind": cfg.terrain})
     tcfg = apply_variant(tcfg)
     env = Go2Env(tcfg.env, device=cfg.device)
-    device = env.device
+    device = torch.device(env.device)
     rcfg = rsl_rl_config(tcfg)
     rcfg["multi_gpu"] = None
     alg_class, _ = resolve_class(rcfg["algorithm"])
@@ -109,9 +109,8 @@ def main(cfg: BenchLearningConfig) -> list[dict]:
         )
     by_name = {r["variant"]: r for r in rows}
     if "gimloco" in by_name and "himloco" in by_name:
-        print(
-            f"learning time gimloco / himloco = {by_name['gimloco']['learning_s'] / by_name['himloco']['learning_s']:.2f}"
-        )
+        ratio = by_name["gimloco"]["learning_s"] / by_name["himloco"]["learning_s"]
+        print(f"learning time gimloco / himloco = {ratio:.2f}")
     if "gimloco" in by_name and "himloco_tcn" in by_name:
         print(
             f"learning time himloco_tcn / gimloco = "
