@@ -46,6 +46,8 @@ def sinkhorn(scores: torch.Tensor, eps: float = 0.05, iters: int = 3) -> torch.T
     Returns:
         (B, K) assignments q, rows summing to 1, detached from the graph.
     """
+    if iters < 1:
+        raise ValueError(f"sinkhorn: iters must be >= 1 (the row normalisation ends each), got {iters}")
     with torch.no_grad():
         batch, num_prototypes = scores.shape
         # Subtracting the global max is exact (the first normalisation removes any common factor)
