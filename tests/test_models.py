@@ -395,3 +395,33 @@ def test_export_layout_and_normaliser():
     assert exported.group_slices == {"policy": (0, 45), "history": (45, 315)}
     assert exported.get_dummy_inputs()[0].shape == (1, 315)
     torch.testing.assert_close(exported(concat(obs, "himloco")), actor(obs))
+
+
+# ------------------------------------------------------------------------------------------------
+# rsl-rl PPO end to end
+
+
+def test_rsl_rl_ppo_update_leaves_the_estimator_alone():
+    """Stock rsl-rl PPO (optimiser over all actor parameters) on GIMActor + MLPModel critic: a short
+    rollout and an update run, the policy changes, the estimator does not (its grads stay None)."""
+    from rsl_rl.algorithms import PPO
+    from rsl_rl.models import MLPModel
+    from rsl_rl.storage import RolloutStorage
+
+    actor, obs = make_actor("gimloco")
+    critic = MLPModel(obs, {"critic": ["critic"]}, "critic", 1, hidden_dims=(512, 256, 128))
+    steps = 4
+    storage = RolloutStorage("rl", N, steps, obs, [NUM_ACTIONS], "cpu")
+    ppo = PPO(actor, critic, storage, num_learning_epochs=2, num_mini_batches=2)
+    estimator_before = {k: v.clone() for k, v in actor.estimator.state_dict().items()}
+    head_before = actor.mlp[0].weight.clone()
+    for step in range(steps):
+        ppo.act(obs.clone())
+        obs = fake_obs(seed=step + 1)
+        ppo.process_env_step(obs, torch.randn(N), torch.zeros(N, dtype=torch.long), {})
+    ppo.compute_returns(obs)
+    losses = ppo.update()
+    assert all(np.isfinite(v) for v in losses.values()), losses
+    assert not torch.equal(actor.mlp[0].weight, head_before)
+    for k, v in actor.estimator.state_dict().items():
+        assert torch.equal(v, estimator_before[k]), k
