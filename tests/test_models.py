@@ -157,13 +157,24 @@ def test_swapped_loss_is_symmetric():
 # Estimator
 
 
-def test_estimator_learns_a_velocity_map():
-    """Velocity = a fixed random, mildly nonlinear map of a 450-d source; MSE must fall >= 10x."""
+@pytest.fixture
+def one_thread():
+    """Small-matrix training on one torch thread: on a loaded 2-core machine two threads thrashed
+    (measured 1 s alone vs 60 s beside other jobs for the same 300 steps)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_estimator_learns_a_velocity_map(one_thread):
+    """Velocity = a fixed random, mildly nonlinear map of a 450-d source; MSE must fall >= 10x
+    (measured 1.17 -> 0.012 in 200 Adam steps of 128 samples, about 0.5 s)."""
     torch.manual_seed(0)
     w = torch.randn(450, 3) / 450**0.5
     u = torch.randn(450, 3) / 450**0.5
 
-    def batch(size=256):
+    def batch(size=128):
         x = torch.randn(size, 450)
         vel = x @ w + 0.3 * torch.tanh(x @ u)
         target = torch.cat([torch.randn(size, 42) * 0.1 + vel.repeat(1, 14), vel], dim=-1)
@@ -174,7 +185,7 @@ def test_estimator_learns_a_velocity_map():
     x_val, t_val = batch(1024)
     with torch.no_grad():
         start = est.loss(x_val, t_val)["velocity"].item()
-    for _ in range(300):
+    for _ in range(200):
         losses = est.loss(*batch())
         opt.zero_grad()
         losses["total"].backward()
