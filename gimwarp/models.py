@@ -408,14 +408,10 @@ class GIMActor(_LatentMixin, MLPModel):
         for key in ("source_dim", "source"):
             if key in estimator_cfg:
                 raise ValueError(f"GIMActor: estimator_cfg must not set {key!r}; the variant decides it")
+        estimator_cfg.setdefault("activation", activation)
         if spec["encoder"] == "tcn":
             estimator_cfg.setdefault("num_obs", obs[one_step_group].shape[-1])
-        estimator = Estimator(
-            self.source_end - self.source_start,
-            source=spec["encoder"],
-            activation=activation,
-            **estimator_cfg,
-        )
+        estimator = Estimator(self.source_end - self.source_start, source=spec["encoder"], **estimator_cfg)
         estimates = 3 + estimator.latent_dim
         if self.head_mode == 0:
             one_step_branch = _branch(
