@@ -119,6 +119,8 @@ def export_checkpoint(checkpoint: str, out_dir: str | None = None) -> list[str]:
         input_names=onnx_model.input_names,
         output_names=onnx_model.output_names,
         dynamo=False,
+        # any batch: one robot on board, many envs in an evaluation
+        dynamic_axes={name: {0: "batch"} for name in (*onnx_model.input_names, *onnx_model.output_names)},
     )
     os.replace(tmp, onnx_path)
     scripted = torch.jit.script(actor.as_jit())

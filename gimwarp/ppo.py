@@ -14,8 +14,11 @@ Two changes to rsl-rl's PPO, both by extension (no fork):
 
 from __future__ import annotations
 
+import itertools
+
 import torch
 from rsl_rl.algorithms import PPO
+from rsl_rl.utils.utils import reduce_gradients_in_buckets
 from tensordict import TensorDict
 
 
@@ -27,7 +30,9 @@ class GIMPPO(PPO):
         self.estimator = getattr(self._raw_actor, "estimator", None)
         self.estimator_max_grad_norm = estimator_max_grad_norm
         if self.estimator is not None:
-            self.estimator_group = self._raw_actor.estimator_group
+            # PPO's optimiser gets the policy's parameters only: the estimator has its own Adam.
+            params = itertools.chain(self._raw_actor.policy_parameters(), self._raw_critic.parameters())
+            self.optimizer = type(self.optimizer)(params, lr=self.learning_rate)
             self.estimator_optimizer = torch.optim.Adam(self.estimator.parameters(), lr=self.learning_rate)
 
     def act(self, obs: TensorDict) -> torch.Tensor:
@@ -71,9 +76,13 @@ class GIMPPO(PPO):
     def _update_estimator(self, obs: TensorDict) -> dict[str, torch.Tensor]:
         for group in self.estimator_optimizer.param_groups:
             group["lr"] = self.learning_rate
-        losses = self.estimator.loss(obs[self.estimator_group], obs["estimator_target"])
+        losses = self.estimator.loss(self._raw_actor.estimator_source(obs), obs["estimator_target"])
         self.estimator_optimizer.zero_grad()
         losses["total"].backward()
+        if self.is_multi_gpu:  # rsl-rl reduces the PPO gradients; the estimator's are ours to reduce
+            reduce_gradients_in_buckets(
+                self.estimator.parameters(), self.gpu_world_size, self.grad_reduce_bucket_mb
+            )
         torch.nn.utils.clip_grad_norm_(self.estimator.parameters(), self.estimator_max_grad_norm)
         self.estimator_optimizer.step()
         self.estimator.normalize_prototypes()
