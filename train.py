@@ -51,6 +51,10 @@ class TrainArgs:
     """Run folder name; empty: a timestamp with the seed."""
     export: bool = True
     """Export the policy (ONNX, TorchScript, GIM matrices) at the end."""
+    distributed: bool = False
+    """Multi-process training under torchrun: rank r simulates --num-envs envs on cuda:r (or the
+    CPU with --device cpu, over gloo), with env seed + 1000 r on the same terrain grid; gradients are
+    all-reduced by rsl-rl; rank 0 alone logs, checkpoints and exports."""
 
 
 def _fail(flag: str, value, allowed: str) -> ValueError:
@@ -98,7 +102,15 @@ def resolve_device(name: str | None) -> wp.Device:
         ) from err
 
 
-def main(args: TrainArgs) -> str:
+def setup(args: TrainArgs):
+    """Validate, build the env and the runner (and load --resume): (runner, TrainConfig, rank)."""
+    from gimwarp.runner import distributed_rank
+
+    rank, local_rank, world = distributed_rank() if args.distributed else (0, 0, 1)
+    if args.distributed and world < 2:
+        raise _fail("distributed", True, "a torchrun launch with WORLD_SIZE >= 2")
+    if args.distributed and args.device != "cpu":
+        args = dataclasses.replace(args, device=f"cuda:{local_rank}")
     device = resolve_device(args.device)
     if args.resume:
         if not os.path.isfile(args.resume):
@@ -114,28 +126,43 @@ def main(args: TrainArgs) -> str:
     if not device.is_cuda:
         n, it = cfg.env.num_envs, cfg.max_iterations
         print(f"No GPU in use: small CPU configuration ({n} envs, {it} iterations).")
+    if rank > 0:
+        # Same terrain grid (its own seed is unchanged), different draws per rank.
+        cfg = replace(cfg, **{"env.seed": cfg.env.seed + 1000 * rank})
     torch.manual_seed(cfg.env.seed)
     run_name = args.run_name or time.strftime("%Y-%m-%d_%H-%M-%S") + f"_seed{cfg.env.seed}"
     log_dir = os.path.join(args.log_dir, cfg.variant, run_name)
-    os.makedirs(log_dir, exist_ok=True)
-    save_yaml(cfg, os.path.join(log_dir, "config.yaml"))
+    if rank == 0:
+        os.makedirs(log_dir, exist_ok=True)
+        save_yaml(cfg, os.path.join(log_dir, "config.yaml"))
 
     from gimwarp.env import Go2Env
     from gimwarp.runner import GIMRunner
 
     env = Go2Env(cfg.env, device=str(device))
     env.log_interval = cfg.num_steps_per_env
-    runner = GIMRunner(env, rsl_rl_config(cfg, run_name), log_dir, str(env.device), to_dict(cfg))
+    runner = GIMRunner(
+        env, rsl_rl_config(cfg, run_name), log_dir if rank == 0 else None, str(env.device), to_dict(cfg)
+    )
     if args.resume:
         runner.load(args.resume)
         print(f"Resumed {args.resume}: continuing at iteration {runner.current_learning_iteration}")
+    return runner, cfg, rank
+
+
+def main(args: TrainArgs) -> str:
+    """Train; returns the final checkpoint's path (empty on ranks other than 0)."""
+    runner, cfg, rank = setup(args)
     try:
         runner.learn(num_learning_iterations=cfg.max_iterations)
     except KeyboardInterrupt:
-        path = runner.checkpoint_path(f"model_{runner.current_learning_iteration}.pt")
-        runner.save(path)
-        print(f"\nInterrupted: saved {path}; continue with --resume {path}", file=sys.stderr)
+        if rank == 0:
+            path = runner.checkpoint_path(f"model_{runner.current_learning_iteration}.pt")
+            runner.save(path)
+            print(f"\nInterrupted: saved {path}; continue with --resume {path}", file=sys.stderr)
         raise
+    if rank > 0:
+        return ""
     final = runner.checkpoint_path()
     if args.export and os.path.isfile(final):
         from gimwarp.export import export_checkpoint

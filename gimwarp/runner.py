@@ -47,8 +47,35 @@ def set_rng_state(state: dict) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
+def distributed_rank() -> tuple[int, int, int]:
+    """(global rank, local rank, world size) from torchrun's environment; (0, 0, 1) without it."""
+    return int(os.getenv("RANK", "0")), int(os.getenv("LOCAL_RANK", "0")), int(os.getenv("WORLD_SIZE", "1"))
+
+
 class GIMRunner(OnPolicyRunner):
-    """OnPolicyRunner + env state in checkpoints, atomic saves, resume at the next iteration."""
+    """OnPolicyRunner + env state in checkpoints, atomic saves, resume at the next iteration, and
+    multi-process training on CPU (gloo) as well as on GPUs (NCCL)."""
+
+    def _configure_multi_gpu(self) -> None:
+        """rsl-rl's set-up, with gloo when the ranks run on the CPU (NCCL needs one GPU per rank)."""
+        rank, local_rank, world = distributed_rank()
+        self.gpu_world_size, self.gpu_local_rank, self.gpu_global_rank = world, local_rank, rank
+        self.is_distributed = world > 1
+        if not self.is_distributed:
+            self.cfg["multi_gpu"] = None
+            return
+        self.cfg["multi_gpu"] = {"global_rank": rank, "local_rank": local_rank, "world_size": world}
+        on_cpu = torch.device(self.device).type == "cpu"
+        if not on_cpu and self.device != f"cuda:{local_rank}":
+            raise ValueError(
+                f"device {self.device!r} does not match local rank {local_rank}: use cuda:{local_rank}"
+            )
+        if not torch.distributed.is_initialized():
+            torch.distributed.init_process_group(
+                backend="gloo" if on_cpu else "nccl", rank=rank, world_size=world
+            )
+        if not on_cpu:
+            torch.cuda.set_device(local_rank)
 
     def __init__(self, env, train_cfg: dict, log_dir: str | None, device: str, resolved_config: dict):
         super().__init__(env, train_cfg, log_dir=log_dir, device=device)
