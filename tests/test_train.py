@@ -44,7 +44,7 @@ def small_grid(monkeypatch):
 
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_every_variant_trains_with_finite_losses(tmp_path, variant):
-    final = train.main(_args(tmp_path, variant=variant))
+    final = train.main(_args(tmp_path, variant=variant, num_envs=16))
     ckpt = torch.load(final, weights_only=False)
     assert ckpt["iter"] == 1
     for name, tensor in ckpt["actor_state_dict"].items():
