@@ -1,0 +1,122 @@
+"""Checkpointing and logging of the env (a mixin of gimwarp.env.Go2Env): the device state that a
+resumed run needs, and the per-iteration log built from device accumulators."""
+
+from __future__ import annotations
+
+import torch
+import warp as wp
+
+from kernels import curriculum, rewards
+
+
+class EnvLogMixin:
+    """state_dict / load_state_dict, episode_log and the command curriculum step of Go2Env."""
+
+    def _command_curriculum(self, mean_tracking: torch.Tensor, any_finished: torch.Tensor) -> None:
+        """Once per learning iteration: widen the forward command range when tracking is good (the
+        score is the linear tracking reward over its maximum, averaged over the full episode length,
+        so falls count against it) and 200 iterations passed since the last increase."""
+        c = self.cfg.commands
+        score = wp.to_torch(self.mean_tracking)
+        score.copy_(torch.where(any_finished, mean_tracking, torch.zeros_like(mean_tracking)).reshape(1))
+        wp.to_torch(self.iteration).add_(1)
+        curriculum.update_command_curriculum(
+            c.curriculum_step,
+            c.max_lin_vel_x,
+            c.curriculum_threshold,
+            c.curriculum_min_iterations,
+            self.mean_tracking,
+            self.iteration,
+            self.last_increase,
+            self.lin_x_range,
+        )
+
+    # ----------------------------------------------------------------------------------------------
+    # Checkpointing
+
+    # MuJoCo Warp data that persists from one step to the next (everything else is recomputed from
+    # these by the next mujoco_warp.step); the env's own buffers are saved whole.
+    _PERSISTENT_DATA = (
+        "qpos",
+        "qvel",
+        "act",
+        "ctrl",
+        "qacc_warmstart",
+        "qfrc_applied",
+        "xfrc_applied",
+        "time",
+        "overflow",
+        "xpos",
+        "subtree_com",
+        "cvel",
+        "nacon",
+    )
+
+    def _state_arrays(self) -> dict[str, wp.array]:
+        arrays = {f"d.{k}": getattr(self.d, k) for k in self._PERSISTENT_DATA}
+        arrays.update({f"gim.{k}": v for k, v in vars(self.gim).items() if isinstance(v, wp.array)})
+        arrays.update({k: v for k, v in vars(self).items() if isinstance(v, wp.array)})
+        return arrays
+
+    def state_dict(self) -> dict:
+        """Everything the next step depends on, as host numpy arrays (plus the log counter)."""
+        out = {k: v.numpy().copy() for k, v in self._state_arrays().items()}
+        out["_steps_since_log"] = self._steps_since_log
+        return out
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore state_dict() output into the existing device buffers (graphs stay valid)."""
+        arrays = self._state_arrays()
+        missing = set(arrays) - set(state)
+        if missing:
+            raise ValueError(f"env state is missing {sorted(missing)} (saved by another version or config?)")
+        for k, arr in arrays.items():
+            if tuple(state[k].shape) != tuple(arr.numpy().shape):
+                raise ValueError(f"env state {k!r} has shape {state[k].shape}, this env {arr.shape}")
+            arr.assign(state[k])
+        self._steps_since_log = int(state["_steps_since_log"])
+
+    # ----------------------------------------------------------------------------------------------
+    # Logging (device reductions; the host reads them once per log interval)
+
+    def episode_log(self) -> dict[str, torch.Tensor]:
+        """Means over the episodes that finished since the last call, then the accumulators restart.
+
+        Reward terms are per second of episode (legged_gym); NLTS / NATS are the per-step linear and
+        angular tracking scores exp(-err^2 / sigma) (the paper's Fig. 4), from the same sums.
+        """
+        with wp.ScopedDevice(self.wp_device):
+            curriculum.mean_terrain_level(self.terrain_level, self.mean_terrain_level)
+            sums = wp.to_torch(self.log_sums)
+            counts = wp.to_torch(self.log_counts).to(torch.float32)
+            episodes = counts[0].clamp(min=1.0)
+            steps = counts[1].clamp(min=1.0)
+            log = {}
+            for i, name in enumerate(rewards.REWARD_TERMS):
+                if self.reward_scales_np[i] != 0.0:
+                    log[f"Episode_Reward/{name}"] = sums[i] / self.cfg.episode_length_s / episodes
+            scales = self.reward_scales_np
+            lin, ang = (
+                rewards.REWARD_TERMS.index("tracking_lin_vel"),
+                rewards.REWARD_TERMS.index("tracking_ang_vel"),
+            )
+            if scales[lin] != 0.0:
+                log["Metrics/NLTS"] = sums[lin] / float(scales[lin]) / steps
+            if scales[ang] != 0.0:
+                log["Metrics/NATS"] = sums[ang] / float(scales[ang]) / steps
+            log["Curriculum/terrain_level"] = wp.to_torch(self.mean_terrain_level)[0].clone()
+            log["Curriculum/max_command_x"] = wp.to_torch(self.lin_x_range)[1].clone()
+            counters = wp.to_torch(self.counters).to(torch.float32)
+            log["Robustness/nonfinite_resets"] = counters[0].clone()
+            log["Robustness/overflow_resets"] = counters[1].clone()
+            log["Robustness/contact_buffer_full"] = counters[2].clone()
+            log["Episode/finished"] = counts[0].clone()
+            out = {k: v.clone() for k, v in log.items()}
+            if self.cfg.commands.curriculum and not self.cfg.eval_mode and scales[lin] != 0.0:
+                self._command_curriculum(
+                    sums[lin] / float(scales[lin]) / self.max_episode_length / episodes, counts[0] > 0
+                )
+            self.log_sums.zero_()
+            self.log_counts.zero_()
+            self.counters.zero_()
+        return out

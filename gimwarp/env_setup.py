@@ -1,0 +1,201 @@
+"""Construction of the env's model and device buffers (a mixin of gimwarp.env.Go2Env).
+
+Builds the batched MuJoCo Warp model (per-world friction, base mass and COM rows, randomised once
+with kernels.randomisation then propagated by mujoco_warp.set_const), the geom role table for the
+contact flags, and every Warp buffer the step's kernels read and write, with their torch views.
+"""
+
+from __future__ import annotations
+
+import mujoco_warp as mjw
+import numpy as np
+import warp as wp
+from tensordict import TensorDict
+
+from assets import go2
+from kernels import observations, randomisation, resets, rewards, state
+from kernels.gim import GIMObserver
+
+
+class EnvSetupMixin:
+    """_build_model and _allocate_buffers of Go2Env."""
+
+    def _build_model(self):
+        cfg, mjm, n = self.cfg, self.mjm, self.num_envs
+        batch = {"geom_friction": n, "body_mass": n, "body_ipos": n}
+        self.m = mjw.put_model(mjm, batch_sizes=batch)
+        # Printing stays on only for the shared contact buffer running full (a sizing problem of the
+        # whole run). A few Newton iterations are a deliberate budget (go2.xml), and per-world
+        # overflows are detected, reset and counted by the termination kernel instead.
+        self.m.opt.warn_overflow = int(mjw.OverflowType.BROADPHASE | mjw.OverflowType.NARROWPHASE)
+        self.d = mjw.make_data(mjm, nworld=n, nconmax=cfg.sim.nconmax, njmax=cfg.sim.njmax)
+        sc = self.scene
+        self.base_body = mjm.body(go2.BASE_BODY).id
+        robot_geoms = np.array([g for g in range(mjm.ngeom) if mjm.geom_bodyid[g] != 0], dtype=np.int32)
+        dr = cfg.domain_rand
+        randomisation.randomise_model(
+            cfg.seed,
+            self.base_body,
+            wp.array(robot_geoms, dtype=int),
+            dr.friction,
+            dr.payload,
+            dr.com_offset,
+            float(mjm.body_mass[self.base_body]),
+            wp.vec3(*mjm.body_ipos[self.base_body]),
+            self.m.geom_friction,
+            self.m.body_mass,
+            self.m.body_ipos,
+        )
+        mjw.set_const(self.m, self.d)  # subtree masses and inverse weights follow the new rows
+        self.hfield = observations.HeightField()
+        self.hfield.data = self.m.hfield_data
+        self.hfield.adr = int(mjm.hfield_adr[sc.hfield_id])
+        self.hfield.nrow = int(mjm.hfield_nrow[sc.hfield_id])
+        self.hfield.ncol = int(mjm.hfield_ncol[sc.hfield_id])
+        self.hfield.size = wp.vec4(*mjm.hfield_size[sc.hfield_id])
+        self.hfield.pos = wp.vec3(*mjm.geom_pos[sc.terrain_geom])
+        self.foot_body = wp.array([mjm.body(b).id for b in go2.FOOT_BODIES], dtype=int)
+        role = np.full(mjm.ngeom, -1, dtype=np.int32)
+        for i, g in enumerate(go2.FOOT_GEOMS):
+            role[mjm.geom(g).id] = i
+        role[mjm.geom(go2.BASE_GEOM).id] = int(state.GEOM_ROLE_BASE)
+        for k, g in enumerate(go2.LEG_COLLISION_GEOMS):
+            role[mjm.geom(g).id] = int(state.GEOM_ROLE_LEG) + k
+        self.geom_role = wp.array(role, dtype=int)
+
+    def _allocate_buffers(self):
+        cfg, n, nj = self.cfg, self.num_envs, 12
+        mjm = self.mjm
+        f32 = np.float32
+        z = wp.zeros
+        self.default_qpos = wp.array(go2.DEFAULT_JOINT_POS.astype(f32))
+        self.torque_limit = wp.array(mjm.actuator_ctrlrange[:, 1].astype(f32))
+        lower, upper = mjm.jnt_range[1:, 0], mjm.jnt_range[1:, 1]
+        self.joint_lower, self.joint_upper = wp.array(lower.astype(f32)), wp.array(upper.astype(f32))
+        mid, half = 0.5 * (lower + upper), 0.5 * (upper - lower) * cfg.rewards.soft_dof_pos_limit
+        self.soft_lower, self.soft_upper = (
+            wp.array((mid - half).astype(f32)),
+            wp.array((mid + half).astype(f32)),
+        )
+        # actions and actuation
+        self.action = z((n, nj), dtype=float)
+        self.action_prev = z((n, nj), dtype=float)
+        self.action_prev2 = z((n, nj), dtype=float)
+        self.kp = wp.full((n, nj), cfg.control.kp, dtype=float)
+        self.kd = wp.full((n, nj), cfg.control.kd, dtype=float)
+        self.strength = wp.ones((n, nj), dtype=float)
+        self.delay = z(n, dtype=int)
+        # robot state
+        self.base_pos = z(n, dtype=wp.vec3)
+        self.base_quat = z(n, dtype=wp.quat)
+        self.base_lin_vel = z(n, dtype=wp.vec3)
+        self.base_ang_vel = z(n, dtype=wp.vec3)
+        self.projected_gravity = z(n, dtype=wp.vec3)
+        self.heading = z(n, dtype=float)
+        self.joint_pos = z((n, nj), dtype=float)
+        self.joint_vel = z((n, nj), dtype=float)
+        self.joint_vel_prev = z((n, nj), dtype=float)
+        self.foot_pos = z((n, 4), dtype=wp.vec3)
+        self.foot_vel = z((n, 4), dtype=wp.vec3)
+        self.foot_contact = z((n, 4), dtype=int)
+        self.base_contact = z(n, dtype=int)
+        self.leg_contact = z(n, dtype=int)
+        self.nonfinite = z(n, dtype=int)
+        self.terrain_height = z(n, dtype=float)
+        # commands, disturbances, episode
+        self.command = z(n, dtype=wp.vec3)
+        self.heading_target = z(n, dtype=float)
+        self.resample = z(n, dtype=int)
+        c = cfg.commands
+        self.lin_x_range = wp.array(np.array(c.lin_vel_x, dtype=f32))
+        self.force = z(n, dtype=wp.vec3)
+        self.episode_step = z(n, dtype=int)
+        self.just_reset = z(n, dtype=int)
+        self.step_count = z(1, dtype=int)
+        self.done = z(n, dtype=int)
+        self.time_out = z(n, dtype=int)
+        self.terminated = z(n, dtype=int)
+        self.counters = z(3, dtype=int)
+        # curriculum
+        sc = self.scene
+        rows, cols = sc.tile_origins.shape[:2]
+        self.num_levels = rows
+        self.tile_origins = wp.array(sc.tile_origins.astype(f32), dtype=wp.vec3)
+        # legged_gym's column assignment: consecutive env blocks per terrain column.
+        types = np.floor(np.arange(n) / (n / cols)).astype(np.int32)
+        self.terrain_type = wp.array(np.minimum(types, cols - 1), dtype=int)
+        self.terrain_level = z(n, dtype=int)
+        self.env_origin = z(n, dtype=wp.vec3)
+        self.mean_terrain_level = z(1, dtype=float)
+        self.iteration = z(1, dtype=int)
+        self.last_increase = wp.array([0], dtype=int)
+        self.mean_tracking = z(1, dtype=float)
+        self.tracking_accum = z(2, dtype=float)
+        # rewards and logs
+        self.reward_scales_np = rewards.reward_scales(cfg.rewards.weights, self.dt)
+        self.reward_scales = wp.array(self.reward_scales_np)
+        self.reward = z(n, dtype=float)
+        self.episode_sums = z((n, rewards.NUM_TERMS), dtype=float)
+        self.log_sums = z(rewards.NUM_TERMS, dtype=float)
+        self.log_counts = z(2, dtype=int)
+        # observations
+        o = cfg.observations
+        self.scan_offsets = wp.array(observations.scan_offsets(), dtype=wp.vec2)
+        self.scan_heights = z((n, observations.NUM_SCAN_POINTS), dtype=float)
+        self.no_offsets = z(0, dtype=wp.vec2)
+        self.no_heights = z((n, 0), dtype=float)
+        self.actor_obs = z((n, observations.NUM_ACTOR_OBS), dtype=float)
+        self.critic_obs = z((n, observations.NUM_CRITIC_OBS), dtype=float)
+        self.estimator_target = z((n, observations.NUM_ESTIMATOR_TARGET), dtype=float)
+        self.history = z((n, o.history_length * observations.NUM_ACTOR_OBS), dtype=float)
+        self.gim = GIMObserver(
+            n,
+            observations.NUM_ACTOR_OBS,
+            dim=o.gim_dim,
+            eigenvalue=o.gim_eigenvalue,
+            window=o.gim_window,
+            device=self.wp_device,
+            reset_mode=o.gim_reset_mode,
+        )
+        s = observations.ObsScales()
+        s.command = wp.vec3(*o.command_scale)
+        s.ang_vel, s.dof_pos, s.dof_vel = o.ang_vel_scale, o.dof_pos_scale, o.dof_vel_scale
+        s.lin_vel, s.force, s.height = o.lin_vel_scale, o.force_scale, o.height_scale
+        s.noise_ang_vel = o.noise_level * o.noise_ang_vel
+        s.noise_gravity = o.noise_level * o.noise_gravity
+        s.noise_dof_pos = o.noise_level * o.noise_dof_pos
+        s.noise_dof_vel = o.noise_level * o.noise_dof_vel
+        s.clip = o.clip
+        self.obs_scales = s
+        init = resets.InitParams()
+        i = cfg.init
+        init.xy_range, init.random_yaw, init.vel_range = i.xy_range, int(i.random_yaw), i.vel_range
+        init.spawn_height = go2.SPAWN_HEIGHT + i.spawn_clearance
+        init.joint_scale_low, init.joint_scale_high = i.joint_pos_scale
+        self.init_params = init
+        dr = cfg.domain_rand
+        act = randomisation.ActuationRanges()
+        act.kp, act.kd = cfg.control.kp, cfg.control.kd
+        act.kp_low, act.kp_high = dr.kp_factor
+        act.kd_low, act.kd_high = dr.kd_factor
+        act.strength_low, act.strength_high = dr.motor_strength
+        act.max_delay = dr.max_delay_substeps
+        self.actuation_ranges = act
+        # torch views (zero-copy)
+        t = wp.to_torch
+        self._actions_t = t(self.action)
+        self._reward_t = t(self.reward)
+        self._done_t = t(self.done)
+        self._time_out_t = t(self.time_out)
+        self._episode_step_t = t(self.episode_step)
+        self.obs = TensorDict(
+            {
+                "policy": t(self.actor_obs),
+                "critic": t(self.critic_obs),
+                "gim": self.gim.state,
+                "history": t(self.history),
+                "estimator_target": t(self.estimator_target),
+            },
+            batch_size=[n],
+            device=self.device,
+        )
