@@ -1,0 +1,315 @@
+"""Tables II, III, IV and Fig. 4 of the paper from training logs (rsl-rl's TensorBoard scalars).
+
+    python -m gimwarp.tables --runs logs/gimloco/run_seed1 logs/gimloco/run_seed2 logs/himloco/... \
+        [--out-dir results/tables] [--last-fraction 0.1]
+
+A path may also be a folder of runs (e.g. logs/): every folder below it holding TensorBoard event
+files is a run. Each run's variant and seed come from its config.yaml (train.py writes it).
+
+Scalars (tags as rsl-rl's logger writes the env's extras["log"] keys, which contain a "/"):
+NLTS "Metrics/NLTS", NATS "Metrics/NATS", mean terrain level "Curriculum/terrain_level" (MRTL),
+max velocity command "Curriculum/max_command_x" (MVC); timings "Perf/collection_time" and
+"Perf/learning_time" (seconds per iteration).
+
+- Table II / III: per run, the mean of each metric over the last `last_fraction` of its logged
+  iterations (paper: iterations 1800-2000 of 2000); per variant, the mean and the sample standard
+  deviation (ddof 1; NaN for a single seed) of those values over its runs (seeds).
+- Table IV: per run, the mean learning and collection time per iteration, skipping the first
+  iteration (it includes compilation / graph capture); per variant, the mean over its runs.
+- Fig. 4: four panels (NLTS, NATS, MRTL, MVC) against the iteration; per variant the mean over its
+  runs and a +- one standard deviation band, over the iterations every run of the variant logged.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import yaml
+
+from gimwarp.config_io import atomic_write_text
+
+METRICS = {
+    "NLTS": "Metrics/NLTS",
+    "NATS": "Metrics/NATS",
+    "MRTL": "Curriculum/terrain_level",
+    "MVC": "Curriculum/max_command_x",
+}
+"""Table II/III metric -> TensorBoard tag."""
+
+METRIC_TITLES = {
+    "NLTS": "Normalised linear tracking score",
+    "NATS": "Normalised angular tracking score",
+    "MRTL": "Mean reachable terrain level",
+    "MVC": "Max velocity command (m/s)",
+}
+
+TIMES = {"learning_time": "Perf/learning_time", "collection_time": "Perf/collection_time"}
+"""Table IV column -> TensorBoard tag (seconds per iteration)."""
+
+
+@dataclass
+class Run:
+    """One training run's logged scalars and identity."""
+
+    path: str
+    """The run folder."""
+    variant: str
+    """From config.yaml (or the parent folder's name without one)."""
+    seed: int | None
+    """env.seed from config.yaml."""
+    num_envs: int | None
+    """env.num_envs from config.yaml."""
+    scalars: dict[str, tuple[np.ndarray, np.ndarray]]
+    """Tag -> (iterations, values), sorted by iteration, one value per iteration."""
+
+
+def _has_events(folder: str) -> bool:
+    return any(n.startswith("events.out.tfevents") for n in os.listdir(folder))
+
+
+def discover_runs(paths: list[str]) -> list[str]:
+    """Run folders: each path that holds event files, else every folder below it that does."""
+    found = []
+    for p in paths:
+        if not os.path.isdir(p):
+            raise ValueError(f"--runs {p!r} is invalid: allowed existing run folders (or folders of runs)")
+        if _has_events(p):
+            found.append(p)
+            continue
+        below = sorted(root for root, _, _ in os.walk(p) if _has_events(root))
+        if not below:
+            raise ValueError(f"--runs {p!r}: no TensorBoard event files in it or below it")
+        found.extend(below)
+    return list(dict.fromkeys(os.path.normpath(f) for f in found))
+
+
+def read_scalars(run_dir: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Every scalar of a run's event files (all files of the folder, e.g. after a resume); where an
+    iteration was logged twice the later value wins."""
+    from tensorboard.backend.event_processing.event_accumulator import SCALARS, EventAccumulator
+
+    acc = EventAccumulator(run_dir, size_guidance={SCALARS: 0})
+    acc.Reload()
+    out = {}
+    for tag in acc.Tags()[SCALARS]:
+        last: dict[int, float] = {}
+        for e in acc.Scalars(tag):
+            last[int(e.step)] = float(e.value)
+        steps = np.array(sorted(last), dtype=np.int64)
+        out[tag] = (steps, np.array([last[s] for s in steps], dtype=np.float64))
+    return out
+
+
+def load_run(run_dir: str) -> Run:
+    cfg_path = os.path.join(run_dir, "config.yaml")
+    variant, seed, num_envs = os.path.basename(os.path.dirname(os.path.abspath(run_dir))), None, None
+    if os.path.isfile(cfg_path):
+        with open(cfg_path) as f:
+            cfg = yaml.safe_load(f) or {}
+        variant = cfg.get("variant", variant)
+        env = cfg.get("env", {}) or {}
+        seed, num_envs = env.get("seed"), env.get("num_envs")
+    return Run(os.path.normpath(run_dir), variant, seed, num_envs, read_scalars(run_dir))
+
+
+# ------------------------------------------------------------------------------------------------
+# Reductions (pure)
+
+
+def final_value(values: np.ndarray, last_fraction: float) -> float:
+    """Mean of the last `last_fraction` of the values (at least one), NaN if there are none."""
+    if len(values) == 0:
+        return float("nan")
+    k = max(1, round(last_fraction * len(values)))
+    return float(np.mean(values[-k:]))
+
+
+def mean_std(values: list[float]) -> tuple[float, float]:
+    """Mean and sample standard deviation (ddof 1; NaN for fewer than two values)."""
+    v = np.asarray(values, dtype=np.float64)
+    if len(v) == 0:
+        return float("nan"), float("nan")
+    std = float(v.std(ddof=1)) if len(v) > 1 else float("nan")
+    return float(v.mean()), std
+
+
+def per_iteration_time(values: np.ndarray) -> float:
+    """Mean over the iterations after the first (all of them when only one was logged)."""
+    if len(values) == 0:
+        return float("nan")
+    return float(np.mean(values[1:] if len(values) > 1 else values))
+
+
+def summarise(runs: list[Run], last_fraction: float = 0.1) -> dict:
+    """{"runs": per-run finals and times, "variants": per-variant means / stds / times}."""
+    per_run = []
+    for r in runs:
+        row = {"run": r.path, "variant": r.variant, "seed": r.seed, "num_envs": r.num_envs}
+        steps = [len(s) for s, _ in r.scalars.values()]
+        row["iterations"] = max(steps) if steps else 0
+        for name, tag in METRICS.items():
+            row[name] = final_value(r.scalars[tag][1], last_fraction) if tag in r.scalars else float("nan")
+        for name, tag in TIMES.items():
+            row[name] = per_iteration_time(r.scalars[tag][1]) if tag in r.scalars else float("nan")
+        row["iteration_time"] = row["learning_time"] + row["collection_time"]
+        per_run.append(row)
+    variants = {}
+    for v in dict.fromkeys(r["variant"] for r in per_run):
+        rows = [r for r in per_run if r["variant"] == v]
+        seeds = [r["seed"] for r in rows]
+        if len(set(seeds)) < len(seeds):
+            warnings.warn(f"variant {v}: several runs share a seed {seeds}", stacklevel=2)
+        entry = {
+            "runs": len(rows),
+            "seeds": seeds,
+            "num_envs": sorted({r["num_envs"] for r in rows}, key=str),
+        }
+        entry["iterations"] = sorted({r["iterations"] for r in rows})
+        for name in (*METRICS, *TIMES, "iteration_time"):
+            entry[f"{name}_mean"], entry[f"{name}_std"] = mean_std([r[name] for r in rows])
+        variants[v] = entry
+    return {"last_fraction": last_fraction, "runs": per_run, "variants": variants}
+
+
+def curves(runs: list[Run], tag: str) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Per variant: (iterations every run logged, mean over runs, std over runs (ddof 0 band))."""
+    out = {}
+    for v in dict.fromkeys(r.variant for r in runs):
+        series = [r.scalars[tag] for r in runs if r.variant == v and tag in r.scalars]
+        if not series:
+            continue
+        common = series[0][0]
+        for s, _ in series[1:]:
+            common = np.intersect1d(common, s)
+        stack = np.stack([vals[np.searchsorted(s, common)] for s, vals in series])
+        out[v] = (common, stack.mean(0), stack.std(0))
+    return out
+
+
+# ------------------------------------------------------------------------------------------------
+# Output
+
+
+def _fmt(x: float, digits: int = 4) -> str:
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
+
+
+def format_tables(summary: dict) -> str:
+    variants = summary["variants"]
+    names = list(variants)
+    w = max(12, *(len(n) for n in names))
+    pct = round(100 * summary["last_fraction"])
+
+    def table(title: str, cols: list[str], key: str, digits: int) -> list[str]:
+        lines = [title, "Metric".ljust(34) + "".join(n.rjust(w + 2) for n in names)]
+        for c in cols:
+            vals = "".join(_fmt(variants[n][f"{c}_{key}"], digits).rjust(w + 2) for n in names)
+            lines.append(f"{METRIC_TITLES.get(c, c)} ({c})".ljust(34) + vals)
+        return lines
+
+    lines = table(
+        f"TABLE II: final mean scores over seeds (last {pct} % of iterations)", list(METRICS), "mean", 4
+    )
+    lines.append("")
+    lines += table("TABLE III: final standard deviations over seeds (ddof 1)", list(METRICS), "std", 4)
+    lines.append("")
+    lines += table(
+        "TABLE IV: time per learning iteration, s (mean over iterations after the first, then over runs)",
+        [*TIMES, "iteration_time"],
+        "mean",
+        3,
+    )
+    lines += ["", "runs:"]
+    for n in names:
+        e = variants[n]
+        lines.append(
+            f"  {n}: {e['runs']} run(s), seeds {e['seeds']}, num_envs {e['num_envs']}, "
+            f"iterations {e['iterations']}"
+        )
+    return "\n".join(lines)
+
+
+def plot_curves(runs: list[Run], path: str) -> None:
+    """Fig. 4: NLTS, NATS, MRTL and MVC against the iteration, mean +- std band per variant."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), constrained_layout=True)
+    for ax, (name, tag) in zip(axes.flat, METRICS.items(), strict=True):
+        for v, (it, mean, std) in curves(runs, tag).items():
+            n = sum(1 for r in runs if r.variant == v and tag in r.scalars)
+            (line,) = ax.plot(it, mean, label=f"{v} ({n} seed{'s' if n != 1 else ''})", lw=1.2)
+            ax.fill_between(it, mean - std, mean + std, color=line.get_color(), alpha=0.25, lw=0)
+        ax.set_title(f"{METRIC_TITLES[name]} ({name})")
+        ax.set_xlabel("iteration")
+        ax.grid(alpha=0.3)
+    axes.flat[0].legend(fontsize=8)
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    tmp = os.path.join(folder, ".tmp-" + os.path.basename(path))
+    fig.savefig(tmp, dpi=120, format="png")
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def _csv(rows: list[dict], fields: list[str]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=fields, extrasaction="ignore")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: (json.dumps(v) if isinstance(v, list) else v) for k, v in r.items()})
+    return buf.getvalue()
+
+
+def write_outputs(runs: list[Run], summary: dict, out_dir: str) -> list[str]:
+    """tables.json, tables.csv (per variant), runs.csv (per run), tables.txt and fig4.png."""
+    os.makedirs(out_dir, exist_ok=True)
+    paths = {k: os.path.join(out_dir, k) for k in ("tables.json", "tables.csv", "runs.csv", "tables.txt")}
+    atomic_write_text(paths["tables.json"], json.dumps(summary, indent=1))
+    stats = [f"{m}_{s}" for m in (*METRICS, *TIMES, "iteration_time") for s in ("mean", "std")]
+    rows = [{"variant": v, **e} for v, e in summary["variants"].items()]
+    fields = ["variant", "runs", "seeds", "num_envs", "iterations", *stats]
+    atomic_write_text(paths["tables.csv"], _csv(rows, fields))
+    run_fields = ["run", "variant", "seed", "num_envs", "iterations", *METRICS, *TIMES, "iteration_time"]
+    atomic_write_text(paths["runs.csv"], _csv(summary["runs"], run_fields))
+    atomic_write_text(paths["tables.txt"], format_tables(summary) + "\n")
+    fig = os.path.join(out_dir, "fig4.png")
+    plot_curves(runs, fig)
+    return [*paths.values(), fig]
+
+
+@dataclass
+class TablesArgs:
+    runs: list[str]
+    """Run folders of train.py (config.yaml + TensorBoard event files), or folders of them."""
+    out_dir: str = "results/tables"
+    """Folder of tables.json, tables.csv, runs.csv, tables.txt and fig4.png."""
+    last_fraction: float = 0.1
+    """Share of each run's last iterations averaged for Tables II/III (paper: 200 of 2000)."""
+
+
+def main(args: TablesArgs) -> dict:
+    if not 0.0 < args.last_fraction <= 1.0:
+        raise ValueError(f"--last-fraction {args.last_fraction!r} is invalid: allowed (0, 1]")
+    runs = [load_run(p) for p in discover_runs(list(args.runs))]
+    summary = summarise(runs, args.last_fraction)
+    paths = write_outputs(runs, summary, args.out_dir)
+    print(format_tables(summary))
+    for p in paths:
+        print(f"wrote {p}")
+    return summary
+
+
+if __name__ == "__main__":
+    import tyro
+
+    main(tyro.cli(TablesArgs))
