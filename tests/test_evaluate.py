@@ -181,3 +181,139 @@ def test_cli_arguments_parse():
     assert (args.num_envs, args.trials, args.difficulty, args.steps) == (8, 16, 0.5, 500)
     with pytest.raises(ValueError, match="terrain"):
         ev.evaluate(["a.pt"], terrains=("moon",))
+
+
+# ------------------------------------------------------------------------------------------------
+# Tables II, III, IV and Fig. 4 from training logs
+
+ITERS = 20
+FINAL = {("gimloco", 1): 0.7, ("gimloco", 2): 0.8, ("himloco", 1): 0.6, ("himloco", 2): 0.9}
+"""Final NLTS per (variant, seed); the other metrics are offsets of it."""
+LEARN = {"gimloco": 2.0, "himloco": 0.5}
+
+
+def _write_run(root, variant: str, seed: int) -> str:
+    import yaml
+    from torch.utils.tensorboard import SummaryWriter
+
+    run = root / variant / f"run_seed{seed}"
+    run.mkdir(parents=True)
+    (run / "config.yaml").write_text(
+        yaml.safe_dump({"variant": variant, "env": {"seed": seed, "num_envs": 8}})
+    )
+    writer = SummaryWriter(log_dir=str(run))
+    f = FINAL[(variant, seed)]
+    for it in range(ITERS):
+        # last 10 % = iterations 18, 19: f - 0.01 and f + 0.01 (mean f); before: a ramp
+        nlts = f + (0.02 * (it - 18) - 0.01 if it >= 18 else -0.5 + 0.01 * it)
+        writer.add_scalar("Metrics/NLTS", nlts, it)
+        writer.add_scalar("Metrics/NATS", nlts - 0.1, it)
+        writer.add_scalar("Curriculum/terrain_level", 10 * nlts, it)
+        writer.add_scalar("Curriculum/max_command_x", 2 * nlts, it)
+        writer.add_scalar("Perf/learning_time", 100.0 if it == 0 else LEARN[variant], it)
+        writer.add_scalar("Perf/collection_time", 50.0 if it == 0 else 1.0, it)
+    writer.close()
+    return str(run)
+
+
+@pytest.fixture
+def synthetic_runs(tmp_path):
+    return [_write_run(tmp_path / "logs", v, s) for v, s in FINAL], tmp_path
+
+
+def test_tables_from_synthetic_logs(synthetic_runs):
+    from gimwarp import tables
+
+    _, tmp_path = synthetic_runs
+    out = tmp_path / "out"
+    summary = tables.main(tables.TablesArgs(runs=[str(tmp_path / "logs")], out_dir=str(out)))
+    v = summary["variants"]
+    assert set(v) == {"gimloco", "himloco"}
+    for name, (a, b) in {"gimloco": (0.7, 0.8), "himloco": (0.6, 0.9)}.items():
+        e = v[name]
+        assert e["runs"] == 2 and sorted(e["seeds"]) == [1, 2]
+        std = abs(b - a) / math.sqrt(2)  # sample std of two values
+        for metric, scale, offset in (("NLTS", 1, 0), ("NATS", 1, -0.1), ("MRTL", 10, 0), ("MVC", 2, 0)):
+            assert e[f"{metric}_mean"] == pytest.approx(scale * ((a + b) / 2 + offset)), (name, metric)
+            assert e[f"{metric}_std"] == pytest.approx(scale * std), (name, metric)
+        assert e["learning_time_mean"] == pytest.approx(LEARN[name])  # first iteration skipped
+        assert e["collection_time_mean"] == pytest.approx(1.0)
+        assert e["iteration_time_mean"] == pytest.approx(LEARN[name] + 1.0)
+    # files
+    import matplotlib.image
+
+    img = matplotlib.image.imread(str(out / "fig4.png"))
+    assert img.ndim == 3 and img.shape[0] > 100 and img.shape[1] > 100
+    assert float(img[..., :3].std()) > 0.01  # not a blank canvas
+    with open(out / "tables.json") as f:
+        saved = json.load(f)
+    assert saved["variants"]["himloco"]["NLTS_mean"] == pytest.approx(0.75)
+    with open(out / "tables.csv") as f:
+        rows = {r["variant"]: r for r in csv.DictReader(f)}
+    assert float(rows["gimloco"]["NLTS_std"]) == pytest.approx(0.1 / math.sqrt(2))
+    assert float(rows["himloco"]["learning_time_mean"]) == pytest.approx(0.5)
+    with open(out / "runs.csv") as f:
+        per_run = list(csv.DictReader(f))
+    assert len(per_run) == 4
+    text = (out / "tables.txt").read_text()
+    for t in ("TABLE II", "TABLE III", "TABLE IV", "gimloco", "himloco"):
+        assert t in text
+
+
+def test_curves_average_over_seeds(synthetic_runs):
+    from gimwarp import tables
+
+    runs, _ = synthetic_runs
+    loaded = [tables.load_run(r) for r in runs]
+    (it, mean, std) = tables.curves(loaded, "Metrics/NLTS")["gimloco"]
+    np.testing.assert_array_equal(it, np.arange(ITERS))
+    assert mean[-1] == pytest.approx(0.75 + 0.01)
+    assert std[-1] == pytest.approx(0.05)  # band: ddof 0 over the two seeds
+
+
+def test_tables_reductions():
+    from gimwarp import tables
+
+    assert tables.final_value(np.arange(20.0), 0.1) == pytest.approx(18.5)
+    assert tables.final_value(np.arange(5.0), 0.1) == pytest.approx(4.0)  # at least one value
+    assert math.isnan(tables.mean_std([1.0])[1])
+    assert tables.per_iteration_time(np.array([10.0, 1.0, 3.0])) == pytest.approx(2.0)
+    with pytest.raises(ValueError, match="--runs"):
+        tables.discover_runs(["/no/such/folder"])
+
+
+def test_tables_read_the_tags_rsl_rl_writes(tmp_path, monkeypatch):
+    """A real (tiny) training run: rsl-rl's logger writes every tag the tables read."""
+    import dataclasses
+
+    import train
+    from gimwarp import tables
+    from tests.test_env import SMALL_GRID
+
+    original = train.build_config
+
+    def build(args, on_gpu):
+        cfg = original(args, on_gpu)
+        terrain = dataclasses.replace(cfg.env.terrain, grid=SMALL_GRID)
+        return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, terrain=terrain))
+
+    monkeypatch.setattr(train, "build_config", build)
+    args = train.TrainArgs(
+        variant="himloco",
+        num_envs=8,
+        max_iterations=2,
+        num_steps_per_env=4,
+        device="cpu",
+        log_dir=str(tmp_path),
+        run_name="run",
+        export=False,
+        seed=3,
+    )
+    train.main(args)
+    run = tables.load_run(str(tmp_path / "himloco" / "run"))
+    assert (run.variant, run.seed, run.num_envs) == ("himloco", 3, 8)
+    for tag in (*tables.METRICS.values(), *tables.TIMES.values()):
+        steps, values = run.scalars[tag]
+        assert len(steps) == 2 and np.isfinite(values).all(), tag
+    row = tables.summarise([run])["runs"][0]
+    assert math.isfinite(row["NLTS"]) and math.isfinite(row["learning_time"])
