@@ -48,6 +48,9 @@ METRIC_TITLES = {
     "NATS": "Normalised angular tracking score",
     "MRTL": "Mean reachable terrain level",
     "MVC": "Max velocity command (m/s)",
+    "learning_time": "Learning time (s)",
+    "collection_time": "Collection time (s)",
+    "iteration_time": "Collection + learning (s)",
 }
 
 TIMES = {"learning_time": "Perf/learning_time", "collection_time": "Perf/collection_time"}
@@ -208,10 +211,12 @@ def format_tables(summary: dict) -> str:
     pct = round(100 * summary["last_fraction"])
 
     def table(title: str, cols: list[str], key: str, digits: int) -> list[str]:
-        lines = [title, "Metric".ljust(34) + "".join(n.rjust(w + 2) for n in names)]
-        for c in cols:
+        heads = [f"{METRIC_TITLES[c]} ({c})" if c in METRICS else METRIC_TITLES[c] for c in cols]
+        lw = max(len(h) for h in heads) + 2
+        lines = [title, "Metric".ljust(lw) + "".join(n.rjust(w + 2) for n in names)]
+        for c, h in zip(cols, heads, strict=True):
             vals = "".join(_fmt(variants[n][f"{c}_{key}"], digits).rjust(w + 2) for n in names)
-            lines.append(f"{METRIC_TITLES.get(c, c)} ({c})".ljust(34) + vals)
+            lines.append(h.ljust(lw) + vals)
         return lines
 
     lines = table(
