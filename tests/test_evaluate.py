@@ -282,6 +282,7 @@ def test_tables_reductions():
         tables.discover_runs(["/no/such/folder"])
 
 
+@pytest.mark.filterwarnings("ignore:GridConfig.proportions")
 def test_tables_read_the_tags_rsl_rl_writes(tmp_path, monkeypatch):
     """A real (tiny) training run: rsl-rl's logger writes every tag the tables read."""
     import dataclasses
