@@ -1,0 +1,320 @@
+"""Evaluation tools: Table I's metric against a hand computation, a tiny evaluation end to end on the
+CPU, and the training-log tables (II, III, IV and Fig. 4) from synthetic TensorBoard logs."""
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from gimwarp import evaluate as ev
+from gimwarp.config_io import to_dict
+from gimwarp.export import build_actor
+from gimwarp.train_config import TrainConfig, apply_variant
+from terrains import generators as gen
+from terrains.grid import GridConfig, build_grid, column_types
+
+TINY_GRID = GridConfig(tile_size=(4.0, 4.0), border=2.0, resolution=0.1)
+"""Small tiles for fast env builds (the training types' parameters are unchanged)."""
+
+# ------------------------------------------------------------------------------------------------
+# Table I's metric
+
+
+def test_alive_mask_stops_at_the_first_termination():
+    terminated = np.array([[0, 0], [0, 0], [0, 1], [0, 0], [0, 1]], dtype=bool)
+    alive = ev.alive_mask(terminated).numpy()
+    np.testing.assert_array_equal(alive[:, 0], [1, 1, 1, 1, 1])
+    np.testing.assert_array_equal(alive[:, 1], [1, 1, 0, 0, 0])
+
+
+def test_tracking_mse_matches_a_hand_computation_with_a_fall():
+    # 2 trials x 3 steps; trial 1 terminates on step 1 (steps 1 and 2 excluded).
+    v = np.zeros((3, 2, 2))
+    w = np.zeros((3, 2))
+    cmd = np.zeros((3, 2, 3))
+    # trial 0: errors (lin, ang) per step: (1+4, 0.25), (0, 1), (9, 0)
+    cmd[:, 0] = [[1.0, 2.0, 0.5], [0.5, 0.0, -1.0], [0.0, 0.0, 0.0]]
+    v[:, 0] = [[0.0, 0.0], [0.5, 0.0], [3.0, 0.0]]
+    w[:, 0] = [0.0, 0.0, 0.0]
+    # trial 1: step 0 counts (lin 0.25, ang 4); steps 1, 2 are garbage after the fall
+    cmd[:, 1] = [[0.5, 0.0, 2.0], [1.0, 1.0, 1.0], [1.0, 1.0, 1.0]]
+    v[:, 1] = [[0.0, 0.0], [100.0, 100.0], [-50.0, 7.0]]
+    w[:, 1] = [0.0, 99.0, -99.0]
+    terminated = np.array([[0, 0], [0, 1], [0, 0]], dtype=bool)
+    m = ev.tracking_mse(v, w, cmd, ev.alive_mask(terminated))
+    assert m["counted_steps"] == 4
+    assert m["trials"] == 2
+    assert m["lin_mse"] == pytest.approx((5.0 + 0.0 + 9.0 + 0.25) / 4)
+    assert m["ang_mse"] == pytest.approx((0.25 + 1.0 + 0.0 + 4.0) / 4)
+    assert m["fall_rate"] == pytest.approx(0.5)
+
+
+def test_tracking_mse_rejects_mismatched_shapes():
+    with pytest.raises(ValueError, match="shapes"):
+        ev.tracking_mse(np.zeros((3, 2, 2)), np.zeros((3, 2)), np.zeros((3, 2, 3)), np.ones((2, 3), bool))
+
+
+@pytest.mark.parametrize("terrain", list(ev.TERRAINS))
+def test_eval_grid_tiles_are_the_training_tiles_at_the_difficulty(terrain):
+    d = 0.7
+    train_grid = TINY_GRID
+    grid = build_grid(ev.eval_grid(train_grid, terrain, d, cols=2))
+    assert grid.heights.shape[1] == round((4.0 + 2 * 2.0) / 0.1) + 1  # one row of tiles along x
+    res = train_grid.resolution
+    xs = -2.0 + res * np.arange(41)
+    gx, gy = np.meshgrid(xs, xs)
+    names = column_types(grid.config)
+    assert set(names) == set(ev.TERRAINS[terrain])
+    for j, (tile, name) in enumerate(zip(grid.tiles[0], names, strict=True)):
+        fn, cfg_name = gen.GENERATORS[name]
+        rng = np.random.default_rng([0, 0, j])
+        reference = fn(d, train_grid.tile_size, rng, getattr(train_grid.types, cfg_name))
+        np.testing.assert_allclose(tile.sample(gx, gy), reference.sample(gx, gy), atol=1e-9)
+
+
+# ------------------------------------------------------------------------------------------------
+# A tiny evaluation end to end
+
+
+def _checkpoint(tmp_path, variant: str) -> str:
+    """An untrained actor saved the way train.py's runner saves one (config + actor weights)."""
+    cfg = apply_variant(TrainConfig(variant=variant))
+    torch.manual_seed(0)
+    actor, _ = build_actor(cfg)
+    path = str(tmp_path / f"{variant}.pt")
+    torch.save({"config": to_dict(cfg), "actor_state_dict": actor.state_dict(), "iter": 0}, path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def tiny_report(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ckpt")
+    paths = [_checkpoint(tmp, "gimloco"), _checkpoint(tmp, "himloco")]
+    report = ev.evaluate(
+        paths,
+        device="cpu",
+        num_envs=4,
+        steps=30,
+        terrains=("slopes", "stairs"),
+        ranges=("linear", "combined_1_1"),
+        cols=2,
+        grid=TINY_GRID,
+        verbose=False,
+    )
+    return report
+
+
+def test_tiny_evaluation_fills_every_cell(tiny_report):
+    cells = tiny_report["results"]
+    assert len(cells) == 2 * 2 * 2
+    assert {c["label"] for c in cells} == {"gimloco", "himloco"}
+    for c in cells:
+        assert math.isfinite(c["lin_mse"]) and math.isfinite(c["ang_mse"]), c
+        assert 0.0 <= c["fall_rate"] <= 1.0
+        assert 0.0 <= c["off_platform"] <= 1.0
+        assert c["trials"] == 4
+        assert c["counted_steps"] > 0
+    s = tiny_report["settings"]
+    assert s["card"] == "CPU"
+    assert s["terrains"]["stairs"]["step_height"] == pytest.approx(0.05 + 0.18 * 0.5)
+    assert s["terrains"]["slopes"]["slope"] == pytest.approx(0.2)
+    table = ev.format_table(tiny_report)
+    for text in ("TABLE I", "Slopes", "Stairs", "Linear", "Combined", "[-1, 1] m/s, [-1, 1] rad/s"):
+        assert text in table
+
+
+def test_tiny_evaluation_report_files(tiny_report, tmp_path):
+    json_path, csv_path, txt_path = ev.write_report(tiny_report, str(tmp_path))
+    with open(json_path) as f:
+        saved = json.load(f)
+    assert saved["settings"]["difficulty"] == 0.5
+    assert len(saved["results"]) == 8
+    with open(csv_path) as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 8
+    by_key = {(r["label"], r["terrain"], r["range"]): r for r in rows}
+    for c in tiny_report["results"]:
+        r = by_key[(c["label"], c["terrain"], c["range"])]
+        assert float(r["lin_mse"]) == pytest.approx(c["lin_mse"])
+        assert r["card"] == "CPU"
+    with open(txt_path) as f:
+        assert f.read().startswith("TABLE I")
+
+
+def test_trials_beyond_num_envs_repeat_the_rollout(tmp_path):
+    """5 trials of 3 envs: two rollouts (the next seed), the second cut to 2 trials; a zero
+    command range (standing still) gives finite errors."""
+    path = _checkpoint(tmp_path, "ppo")
+    zero = ev.CommandRange(0.0, 0.0, "Combined", "zero")
+    ev.RANGES["zero_test"] = zero
+    try:
+        report = ev.evaluate(
+            [path],
+            num_envs=3,
+            trials=5,
+            steps=10,
+            terrains=("discrete",),
+            ranges=("zero_test",),
+            cols=1,
+            grid=TINY_GRID,
+            verbose=False,
+        )
+    finally:
+        del ev.RANGES["zero_test"]
+    (cell,) = report["results"]
+    assert cell["trials"] == 5  # two rollouts of 3 envs, the last one cut to 2
+    assert report["settings"]["repeats"] == 2
+    assert cell["lin_mse"] > 0.0 and math.isfinite(cell["ang_mse"])
+
+
+def test_cli_arguments_parse():
+    import tyro
+
+    args = tyro.cli(
+        ev.EvaluateArgs,
+        args=["--checkpoint", "a.pt", "b.pt", "--device", "cpu", "--num-envs", "8", "--trials", "16"],
+    )
+    assert args.checkpoint == ["a.pt", "b.pt"]
+    assert (args.num_envs, args.trials, args.difficulty, args.steps) == (8, 16, 0.5, 500)
+    with pytest.raises(ValueError, match="terrain"):
+        ev.evaluate(["a.pt"], terrains=("moon",))
+
+
+# ------------------------------------------------------------------------------------------------
+# Tables II, III, IV and Fig. 4 from training logs
+
+ITERS = 20
+FINAL = {("gimloco", 1): 0.7, ("gimloco", 2): 0.8, ("himloco", 1): 0.6, ("himloco", 2): 0.9}
+"""Final NLTS per (variant, seed); the other metrics are offsets of it."""
+LEARN = {"gimloco": 2.0, "himloco": 0.5}
+
+
+def _write_run(root, variant: str, seed: int) -> str:
+    import yaml
+    from torch.utils.tensorboard import SummaryWriter
+
+    run = root / variant / f"run_seed{seed}"
+    run.mkdir(parents=True)
+    (run / "config.yaml").write_text(
+        yaml.safe_dump({"variant": variant, "env": {"seed": seed, "num_envs": 8}})
+    )
+    writer = SummaryWriter(log_dir=str(run))
+    f = FINAL[(variant, seed)]
+    for it in range(ITERS):
+        # last 10 % = iterations 18, 19: f - 0.01 and f + 0.01 (mean f); before: a ramp
+        nlts = f + (0.02 * (it - 18) - 0.01 if it >= 18 else -0.5 + 0.01 * it)
+        writer.add_scalar("Metrics/NLTS", nlts, it)
+        writer.add_scalar("Metrics/NATS", nlts - 0.1, it)
+        writer.add_scalar("Curriculum/terrain_level", 10 * nlts, it)
+        writer.add_scalar("Curriculum/max_command_x", 2 * nlts, it)
+        writer.add_scalar("Perf/learning_time", 100.0 if it == 0 else LEARN[variant], it)
+        writer.add_scalar("Perf/collection_time", 50.0 if it == 0 else 1.0, it)
+    writer.close()
+    return str(run)
+
+
+@pytest.fixture
+def synthetic_runs(tmp_path):
+    return [_write_run(tmp_path / "logs", v, s) for v, s in FINAL], tmp_path
+
+
+def test_tables_from_synthetic_logs(synthetic_runs):
+    from gimwarp import tables
+
+    _, tmp_path = synthetic_runs
+    out = tmp_path / "out"
+    summary = tables.main(tables.TablesArgs(runs=[str(tmp_path / "logs")], out_dir=str(out)))
+    v = summary["variants"]
+    assert set(v) == {"gimloco", "himloco"}
+    for name, (a, b) in {"gimloco": (0.7, 0.8), "himloco": (0.6, 0.9)}.items():
+        e = v[name]
+        assert e["runs"] == 2 and sorted(e["seeds"]) == [1, 2]
+        std = abs(b - a) / math.sqrt(2)  # sample std of two values
+        for metric, scale, offset in (("NLTS", 1, 0), ("NATS", 1, -0.1), ("MRTL", 10, 0), ("MVC", 2, 0)):
+            assert e[f"{metric}_mean"] == pytest.approx(scale * ((a + b) / 2 + offset)), (name, metric)
+            assert e[f"{metric}_std"] == pytest.approx(scale * std), (name, metric)
+        assert e["learning_time_mean"] == pytest.approx(LEARN[name])  # first iteration skipped
+        assert e["collection_time_mean"] == pytest.approx(1.0)
+        assert e["iteration_time_mean"] == pytest.approx(LEARN[name] + 1.0)
+    # files
+    import matplotlib.image
+
+    img = matplotlib.image.imread(str(out / "fig4.png"))
+    assert img.ndim == 3 and img.shape[0] > 100 and img.shape[1] > 100
+    assert float(img[..., :3].std()) > 0.01  # not a blank canvas
+    with open(out / "tables.json") as f:
+        saved = json.load(f)
+    assert saved["variants"]["himloco"]["NLTS_mean"] == pytest.approx(0.75)
+    with open(out / "tables.csv") as f:
+        rows = {r["variant"]: r for r in csv.DictReader(f)}
+    assert float(rows["gimloco"]["NLTS_std"]) == pytest.approx(0.1 / math.sqrt(2))
+    assert float(rows["himloco"]["learning_time_mean"]) == pytest.approx(0.5)
+    with open(out / "runs.csv") as f:
+        per_run = list(csv.DictReader(f))
+    assert len(per_run) == 4
+    text = (out / "tables.txt").read_text()
+    for t in ("TABLE II", "TABLE III", "TABLE IV", "gimloco", "himloco"):
+        assert t in text
+
+
+def test_curves_average_over_seeds(synthetic_runs):
+    from gimwarp import tables
+
+    runs, _ = synthetic_runs
+    loaded = [tables.load_run(r) for r in runs]
+    (it, mean, std) = tables.curves(loaded, "Metrics/NLTS")["gimloco"]
+    np.testing.assert_array_equal(it, np.arange(ITERS))
+    assert mean[-1] == pytest.approx(0.75 + 0.01)
+    assert std[-1] == pytest.approx(0.05)  # band: ddof 0 over the two seeds
+
+
+def test_tables_reductions():
+    from gimwarp import tables
+
+    assert tables.final_value(np.arange(20.0), 0.1) == pytest.approx(18.5)
+    assert tables.final_value(np.arange(5.0), 0.1) == pytest.approx(4.0)  # at least one value
+    assert math.isnan(tables.mean_std([1.0])[1])
+    assert tables.per_iteration_time(np.array([10.0, 1.0, 3.0])) == pytest.approx(2.0)
+    with pytest.raises(ValueError, match="--runs"):
+        tables.discover_runs(["/no/such/folder"])
+
+
+@pytest.mark.filterwarnings("ignore:GridConfig.proportions")
+def test_tables_read_the_tags_rsl_rl_writes(tmp_path, monkeypatch):
+    """A real (tiny) training run: rsl-rl's logger writes every tag the tables read."""
+    import dataclasses
+
+    import train
+    from gimwarp import tables
+    from tests.test_env import SMALL_GRID
+
+    original = train.build_config
+
+    def build(args, on_gpu):
+        cfg = original(args, on_gpu)
+        terrain = dataclasses.replace(cfg.env.terrain, grid=SMALL_GRID)
+        return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, terrain=terrain))
+
+    monkeypatch.setattr(train, "build_config", build)
+    args = train.TrainArgs(
+        variant="himloco",
+        num_envs=8,
+        max_iterations=2,
+        num_steps_per_env=4,
+        device="cpu",
+        log_dir=str(tmp_path),
+        run_name="run",
+        export=False,
+        seed=3,
+    )
+    train.main(args)
+    run = tables.load_run(str(tmp_path / "himloco" / "run"))
+    assert (run.variant, run.seed, run.num_envs) == ("himloco", 3, 8)
+    for tag in (*tables.METRICS.values(), *tables.TIMES.values()):
+        steps, values = run.scalars[tag]
+        assert len(steps) == 2 and np.isfinite(values).all(), tag
+    row = tables.summarise([run])["runs"][0]
+    assert math.isfinite(row["NLTS"]) and math.isfinite(row["learning_time"])
