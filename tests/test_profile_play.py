@@ -1,0 +1,178 @@
+"""The profiler and the viewer on Warp's CPU device: the kernel table covers the project's kernels and
+adds up, and a roll-out of a tiny untrained policy writes a readable video, plot and USD."""
+
+import dataclasses
+import os
+import shutil
+
+import numpy as np
+import pytest
+
+from gimwarp import play as play_mod
+from gimwarp import profile as profile_mod
+from gimwarp.profile import STAGES, format_report, profile_env
+from tests.test_env import SMALL_GRID, small_cfg
+
+PROJECT_KERNELS = (
+    "_compute_pd_torque",  # kernels/control.py
+    "_compute_robot_state",  # kernels/state.py
+    "_accumulate_contacts",
+    "_compute_rewards",  # kernels/rewards.py
+    "_check_terminations",  # kernels/resets.py
+    "_reset_robots",
+    "_advance_step",
+    "_compute_observations",  # kernels/observations.py
+    "_update_history",
+    "_encode_window",  # kernels/gim.py
+    "_resample_actuation",  # kernels/randomisation.py
+    "_sample_commands",  # kernels/commands.py
+)
+
+
+@pytest.fixture(scope="module")
+def report(device):
+    return profile_env(small_cfg(8), device, steps=2, warmup=1)
+
+
+def test_profile_lists_the_project_kernels_and_the_shares_add_up(report):
+    kernels = {r["name"]: r for r in report["kernels"]}
+    for name in PROJECT_KERNELS:
+        assert name in kernels, name
+        assert kernels[name]["source"].startswith("kernels."), (name, kernels[name]["source"])
+    assert kernels["_compute_rewards"]["source"] == "kernels.rewards"
+    assert kernels["_compute_rewards"]["launches_per_step"] == 1
+    assert kernels["_compute_rewards"]["stages"] == ["_rewards_and_terminations"]
+    assert kernels["_compute_pd_torque"]["launches_per_step"] == 4  # once per physics substep
+    assert kernels["_compute_pd_torque"]["stages"] == ["_physics"]
+    assert any(r["source"] == "mujoco_warp" for r in report["kernels"])  # MuJoCo Warp's own kernels
+    for table in ("kernels", "stages", "sources"):
+        shares = [r["share"] for r in report[table]]
+        assert all(s >= 0 for s in shares)
+        assert sum(shares) == pytest.approx(1.0, abs=1e-6), table
+    assert [r["name"] for r in report["stages"]] == list(STAGES)
+    assert sum(r["ms_per_step"] for r in report["kernels"]) == pytest.approx(report["ms_per_step"])
+    assert report["startup"]["modules_loaded"] > 0
+    text = format_report(report, top=None)
+    for name in (*PROJECT_KERNELS, "per stage", "per source", "kernels.gim", "mujoco_warp", "start-up"):
+        assert name in text, name
+
+
+def test_profile_config_is_a_tyro_cli():
+    import tyro
+
+    cfg = tyro.cli(
+        profile_mod.ProfileConfig, args=["--device", "cpu", "--num-envs", "8", "--steps", "3", "--nvtx"]
+    )
+    assert (cfg.device, cfg.num_envs, cfg.steps, cfg.nvtx) == ("cpu", 8, 3, True)
+
+
+# --------------------------------------------------------------------------------------------------
+# play
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    """An untrained gimloco policy: one iteration of train.py on 8 envs and the small grid."""
+    import train
+
+    original = train.build_config
+
+    def build(args, on_gpu):
+        cfg = original(args, on_gpu)
+        terrain = dataclasses.replace(cfg.env.terrain, grid=SMALL_GRID)
+        return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, terrain=terrain))
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(train, "build_config", build)
+        args = train.TrainArgs(
+            num_envs=8,
+            max_iterations=1,
+            num_steps_per_env=4,
+            device="cpu",
+            log_dir=str(tmp_path_factory.mktemp("ckpt")),
+            run_name="tiny",
+            export=False,
+        )
+        return train.main(args)
+
+
+@pytest.fixture(scope="module")
+def backend():
+    try:
+        return play_mod.choose_gl_backend()
+    except RuntimeError as err:
+        pytest.skip(f"no OpenGL backend on this machine: {err}")
+
+
+def test_play_writes_a_video_a_plot_and_a_usd(tmp_path, checkpoint, device, backend):
+    import matplotlib.image
+    from PIL import Image
+    from pxr import Usd, UsdGeom
+
+    steps, every = 6, 2
+    cfg = play_mod.PlayConfig(
+        checkpoint=checkpoint,
+        video=str(tmp_path / "play.gif"),
+        plot=str(tmp_path / "tracking.png"),
+        usd=str(tmp_path / "traj.usda"),
+        num_envs=3,
+        render_envs=2,
+        steps=steps,
+        render_every=every,
+        width=64,
+        height=48,
+        device=device,
+    )
+    out = play_mod.play(cfg)
+    assert out["backend"] == backend in play_mod.BACKENDS + (os.environ.get("MUJOCO_GL"),)
+    with Image.open(cfg.video) as gif:
+        assert gif.n_frames == 1 + steps // every  # the initial state, then every `every` steps
+        assert gif.size == (2 * 64, 48)  # two tiles side by side
+        frame = np.asarray(gif.convert("RGB"))
+    assert frame.std() > 1.0  # something was drawn
+    png = matplotlib.image.imread(cfg.plot)
+    assert png.ndim == 3 and png.shape[0] > 100 and png.shape[1] > 100
+    stage = Usd.Stage.Open(cfg.usd)
+    assert stage.GetPrimAtPath("/World/Collision").IsValid()
+    for k in range(2):
+        base = UsdGeom.Xformable(stage.GetPrimAtPath(f"/World/robot_{k}"))
+        ops = base.GetOrderedXformOps()
+        assert len(ops[0].GetAttr().GetTimeSamples()) == steps + 1
+        foot = stage.GetPrimAtPath(f"/World/robot_{k}_bodies/FL_foot")
+        assert foot.IsValid()
+        assert len(UsdGeom.Xformable(foot).GetOrderedXformOps()[0].GetAttr().GetTimeSamples()) == steps + 1
+    assert not stage.GetPrimAtPath("/World/robot_2").IsValid()  # only the rendered envs
+    assert stage.GetEndTimeCode() == pytest.approx(steps)  # time codes at the 50 Hz policy rate
+
+
+def test_mp4_writes_or_says_what_it_needs(tmp_path):
+    frames = [np.full((48, 64, 3), 40 * k, dtype=np.uint8) for k in range(5)]
+    path = str(tmp_path / "v.mp4")
+    try:
+        import imageio.v2 as imageio
+    except ImportError:
+        imageio = None
+    if imageio is None and shutil.which("ffmpeg") is None:
+        with pytest.raises(RuntimeError, match=r"imageio-ffmpeg|\.gif"):
+            play_mod.write_video(path, frames, fps=25.0)
+        return
+    play_mod.write_video(path, frames, fps=25.0)
+    if imageio is not None:
+        read = imageio.mimread(path)
+        assert len(read) == 5 and read[0].shape[:2] == (48, 64)
+    else:
+        assert os.path.getsize(path) > 0
+
+
+def test_a_missing_gl_backend_fails_clearly(monkeypatch):
+    monkeypatch.setattr(play_mod, "_chosen_backend", None)
+    monkeypatch.setenv("MUJOCO_GL", "no-such-backend")
+    with pytest.raises(RuntimeError, match="No OpenGL backend.*libosmesa6"):
+        play_mod.choose_gl_backend()
+
+
+def test_bad_play_flags_fail_before_any_work(tmp_path):
+    with pytest.raises(ValueError, match="--video"):
+        play_mod.play(play_mod.PlayConfig(checkpoint="none.pt", video=str(tmp_path / "x.avi")))
+    with pytest.raises(ValueError, match="--plot-env"):
+        play_mod.play(play_mod.PlayConfig(checkpoint="none.pt", num_envs=2, plot_env=2))
