@@ -124,7 +124,7 @@ def test_play_writes_a_video_a_plot_and_a_usd(tmp_path, checkpoint, device, back
         device=device,
     )
     out = play_mod.play(cfg)
-    assert out["backend"] == backend in play_mod.BACKENDS + (os.environ.get("MUJOCO_GL"),)
+    assert out["backend"] == backend in (*play_mod.BACKENDS, os.environ.get("MUJOCO_GL"))
     with Image.open(cfg.video) as gif:
         assert gif.n_frames == 1 + steps // every  # the initial state, then every `every` steps
         assert gif.size == (2 * 64, 48)  # two tiles side by side
@@ -167,7 +167,7 @@ def test_mp4_writes_or_says_what_it_needs(tmp_path):
 def test_a_missing_gl_backend_fails_clearly(monkeypatch):
     monkeypatch.setattr(play_mod, "_chosen_backend", None)
     monkeypatch.setenv("MUJOCO_GL", "no-such-backend")
-    with pytest.raises(RuntimeError, match="No OpenGL backend.*libosmesa6"):
+    with pytest.raises(RuntimeError, match=r"No OpenGL backend.*libosmesa6"):
         play_mod.choose_gl_backend()
 
 
