@@ -222,43 +222,91 @@ def tile(images: list[np.ndarray]) -> np.ndarray:
     return out
 
 
+class VideoWriter:
+    """Frames streamed to a file: MP4 via imageio (imageio-ffmpeg) or an ffmpeg on PATH, GIF via PIL
+    (kept as palette images until close: one byte a pixel). Fails at construction when MP4 has no
+    encoder, before any roll-out work."""
+
+    def __init__(self, path: str, fps: float):
+        self.path = path
+        self.fps = fps
+        """Frames per second; may change until the first frame is appended."""
+        ext = os.path.splitext(path)[1].lower()
+        if ext not in (".mp4", ".gif"):
+            raise ValueError(f"--video {path!r}: use a .mp4 or .gif file name")
+        self._gif: list = []
+        self._writer = self._proc = None
+        self.size: tuple[int, int] | None = None
+        if ext == ".gif":
+            self.kind = "gif"
+            return
+        try:
+            import imageio.v2  # noqa: F401
+
+            self.kind = "imageio"
+        except ImportError:
+            self._ffmpeg = shutil.which("ffmpeg")
+            if self._ffmpeg is None:
+                raise RuntimeError(
+                    f"--video {path!r}: MP4 needs imageio with imageio-ffmpeg (pip install imageio "
+                    "imageio-ffmpeg) or an ffmpeg on PATH; a .gif needs neither"
+                ) from None
+            self.kind = "ffmpeg"
+
+    def append(self, frame: np.ndarray) -> None:
+        if self.kind == "gif":
+            from PIL import Image
+
+            self._gif.append(Image.fromarray(frame).convert("P", palette=Image.Palette.ADAPTIVE))
+            return
+        if self.size is None:
+            h, w = frame.shape[:2]
+            self.size = (h - h % 2, w - w % 2)  # yuv420p needs even sizes
+            self._open(*self.size)
+        h, w = self.size
+        frame = np.ascontiguousarray(frame[:h, :w, :3])
+        if self._writer is not None:
+            self._writer.append_data(frame)
+        else:
+            self._proc.stdin.write(frame.tobytes())
+
+    def _open(self, h: int, w: int) -> None:
+        if self.kind == "imageio":
+            import imageio.v2 as imageio
+
+            self._writer = imageio.get_writer(
+                self.path, fps=self.fps, codec="libx264", pixelformat="yuv420p", macro_block_size=1
+            )
+            return
+        cmd = [self._ffmpeg, "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24"]
+        cmd += ["-s", f"{w}x{h}", "-r", f"{self.fps}", "-i", "-", "-c:v", "libx264", "-pix_fmt", "yuv420p"]
+        self._proc = subprocess.Popen([*cmd, self.path], stdin=subprocess.PIPE)
+
+    def close(self) -> None:
+        if self.kind == "gif":
+            if self._gif:
+                self._gif[0].save(
+                    self.path,
+                    save_all=True,
+                    append_images=self._gif[1:],
+                    duration=round(1000 / self.fps),
+                    loop=0,
+                )
+            self._gif = []
+        elif self._writer is not None:
+            self._writer.close()
+        elif self._proc is not None:
+            self._proc.stdin.close()
+            if self._proc.wait() != 0:
+                raise RuntimeError(f"ffmpeg failed writing {self.path!r} (exit {self._proc.returncode})")
+
+
 def write_video(path: str, frames: list[np.ndarray], fps: float) -> None:
-    """MP4 via imageio (imageio-ffmpeg) or an ffmpeg on PATH; GIF via PIL."""
-    ext = os.path.splitext(path)[1].lower()
-    if ext == ".gif":
-        from PIL import Image
-
-        images = [Image.fromarray(f) for f in frames]
-        images[0].save(
-            path, save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0, optimize=False
-        )
-        return
-    if ext != ".mp4":
-        raise ValueError(f"--video {path!r}: use a .mp4 or .gif file name")
-    h, w = frames[0].shape[:2]
-    if h % 2 or w % 2:  # yuv420p needs even sizes
-        frames = [f[: h - h % 2, : w - w % 2] for f in frames]
-        h, w = h - h % 2, w - w % 2
-    try:
-        import imageio.v2 as imageio
-
-        with imageio.get_writer(
-            path, fps=fps, codec="libx264", pixelformat="yuv420p", macro_block_size=1
-        ) as wr:
-            for f in frames:
-                wr.append_data(f)
-        return
-    except ImportError:
-        pass
-    ffmpeg = shutil.which("ffmpeg")
-    if ffmpeg is None:
-        raise RuntimeError(
-            f"--video {path!r}: MP4 needs imageio with imageio-ffmpeg (pip install imageio imageio-ffmpeg) "
-            "or an ffmpeg on PATH; a .gif needs neither"
-        )
-    cmd = [ffmpeg, "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{w}x{h}"]
-    cmd += ["-r", f"{fps}", "-i", "-", "-c:v", "libx264", "-pix_fmt", "yuv420p", path]
-    subprocess.run(cmd, input=b"".join(np.ascontiguousarray(f).tobytes() for f in frames), check=True)
+    """Write frames ((H, W, 3) uint8) to path (.mp4 or .gif) at fps."""
+    writer = VideoWriter(path, fps)
+    for f in frames:
+        writer.append(f)
+    writer.close()
 
 
 # --------------------------------------------------------------------------------------------------
@@ -327,13 +375,14 @@ def play(cfg: PlayConfig) -> dict:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1")
     if not 0 <= cfg.plot_env < cfg.num_envs:
         raise ValueError(f"--plot-env {cfg.plot_env} is not an env of --num-envs {cfg.num_envs}")
+    if (cfg.video or cfg.usd) and cfg.render_envs < 1:
+        raise ValueError("--render-envs must be >= 1")
+    video = None
+    backend = None
     if cfg.video:
-        ext = os.path.splitext(cfg.video)[1].lower()
-        if ext not in (".mp4", ".gif"):
-            raise ValueError(f"--video {cfg.video!r}: use a .mp4 or .gif file name")
-        backend = choose_gl_backend()  # before any work: a missing backend fails in seconds
-    else:
-        backend = None
+        # Before any work: a missing encoder or OpenGL backend fails in seconds.
+        video = VideoWriter(cfg.video, fps=25.0)  # the env's rate is set below
+        backend = choose_gl_backend()
 
     from gimwarp.config import replace
     from gimwarp.env import Go2Env
@@ -350,6 +399,7 @@ def play(cfg: PlayConfig) -> dict:
     base_body = env.base_body
     recorder = None
     if cfg.video:
+        video.fps = 1.0 / (env.dt * cfg.render_every)
         recorder = Recorder(
             mjm, cfg.width, cfg.height, cfg.camera_distance, cfg.camera_azimuth, cfg.camera_elevation
         )
@@ -361,7 +411,7 @@ def play(cfg: PlayConfig) -> dict:
     command = np.zeros((cfg.steps, 3), dtype=np.float32)
     measured = np.zeros((cfg.steps, 3), dtype=np.float32)
     resets: list[float] = []
-    frames: list[np.ndarray] = []
+    frames = 0
     poses = np.zeros((cfg.steps + 1, n_show, mjm.nbody, 7)) if cfg.usd else None
 
     def record_poses(t: int, qpos: np.ndarray) -> None:
@@ -389,7 +439,9 @@ def play(cfg: PlayConfig) -> dict:
                     ],
                 )
             )
-        frames.append(tile(images))
+        nonlocal frames
+        video.append(tile(images))
+        frames += 1
 
     obs = env.get_observations()
     with wp.ScopedDevice(env.wp_device):
@@ -416,10 +468,10 @@ def play(cfg: PlayConfig) -> dict:
                     record_poses(t + 1, qpos)
                 if recorder is not None and (t + 1) % cfg.render_every == 0:
                     draw(qpos, t + 1)
-    out: dict = {"backend": backend, "frames": len(frames), "base_body": base_body}
+    out: dict = {"backend": backend, "frames": frames, "base_body": base_body}
     if recorder is not None:
         recorder.close()
-        write_video(cfg.video, frames, fps=1.0 / (env.dt * cfg.render_every))
+        video.close()
         out["video"] = cfg.video
     if cfg.plot:
         times = (np.arange(cfg.steps) + 1) * env.dt

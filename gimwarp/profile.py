@@ -391,7 +391,7 @@ def format_report(rep: dict, top: int | None = None) -> str:
         f"mujoco_warp {mjw.__version__}",
         f"timing: {rep['method']}",
         f"start-up: env build {su['s_build']:.2f} s (terrain {su['s_terrain']:.2f} s), first step "
-        f"{su['s_first_step']:.2f} s; Warp module loads (JIT compile or kernel-cache load): "
+        f"{su['s_first_step']:.2f} s; Warp module loads in this process (JIT compile or kernel-cache load): "
         f"{su['s_module_loads_build']:.2f} s during the build + {su['s_module_loads_first_step']:.2f} s "
         f"in the first step, {su['modules_loaded']} modules ("
         + ", ".join(f"{r['source']} {r['modules']}: {r['seconds']:.2f} s" for r in su["module_loads"][:6])

@@ -51,7 +51,9 @@ def test_profile_lists_the_project_kernels_and_the_shares_add_up(report):
         assert sum(shares) == pytest.approx(1.0, abs=1e-6), table
     assert [r["name"] for r in report["stages"]] == list(STAGES)
     assert sum(r["ms_per_step"] for r in report["kernels"]) == pytest.approx(report["ms_per_step"])
-    assert report["startup"]["modules_loaded"] > 0
+    # Module loads are counted only where this process loads them (another test may have done it).
+    su = report["startup"]
+    assert su["s_first_step"] > 0 and su["modules_loaded"] == sum(r["modules"] for r in su["module_loads"])
     text = format_report(report, top=None)
     for name in (*PROJECT_KERNELS, "per stage", "per source", "kernels.gim", "mujoco_warp", "start-up"):
         assert name in text, name
