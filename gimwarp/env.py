@@ -101,8 +101,9 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
                 rng = np.random.default_rng(cfg.seed)
                 start = rng.integers(0, self.max_episode_length, n).astype(np.int32)
                 self.episode_step.assign(start)
-            self.done.zero_()
+            # done stays set through the first observation so every env draws its first command
             self._observe()
+            self.done.zero_()
             self._advance()
 
     # ----------------------------------------------------------------------------------------------

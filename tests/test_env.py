@@ -204,3 +204,11 @@ def test_rsl_rl_runner_takes_steps_with_the_env(device, tmp_path):
 def test_bad_config_is_rejected_before_any_device_work(changes, field):
     with pytest.raises(ValueError, match=field.replace(".", r"\.")):
         Go2Env(replace(small_cfg(4), **changes), device="cpu")
+
+
+def test_every_env_starts_with_a_fresh_command(device):
+    env = Go2Env(small_cfg(64), device=device)  # random episode starts, heading mode
+    target = env.heading_target.numpy()
+    assert np.all(target != 0.0)  # drawn for every env, not only those whose timer hit zero
+    cmd = env.command.numpy()
+    assert np.count_nonzero(np.abs(cmd[:, :2]).sum(1)) > 32  # most xy commands are above the 0.2 cut
