@@ -3,7 +3,6 @@ adds up, and a roll-out of a tiny untrained policy writes a readable video, plot
 
 import dataclasses
 import os
-import shutil
 
 import numpy as np
 import pytest
@@ -146,23 +145,14 @@ def test_play_writes_a_video_a_plot_and_a_usd(tmp_path, checkpoint, device, back
     assert stage.GetEndTimeCode() == pytest.approx(steps)  # time codes at the 50 Hz policy rate
 
 
-def test_mp4_writes_or_says_what_it_needs(tmp_path):
+def test_mp4_is_written_and_reads_back(tmp_path):
+    import imageio.v2 as imageio  # a dependency: imageio-ffmpeg ships its own ffmpeg
+
     frames = [np.full((48, 64, 3), 40 * k, dtype=np.uint8) for k in range(5)]
     path = str(tmp_path / "v.mp4")
-    try:
-        import imageio.v2 as imageio
-    except ImportError:
-        imageio = None
-    if imageio is None and shutil.which("ffmpeg") is None:
-        with pytest.raises(RuntimeError, match=r"imageio-ffmpeg|\.gif"):
-            play_mod.write_video(path, frames, fps=25.0)
-        return
     play_mod.write_video(path, frames, fps=25.0)
-    if imageio is not None:
-        read = imageio.mimread(path)
-        assert len(read) == 5 and read[0].shape[:2] == (48, 64)
-    else:
-        assert os.path.getsize(path) > 0
+    read = imageio.mimread(path)
+    assert len(read) == 5 and read[0].shape[:2] == (48, 64)
 
 
 def test_a_missing_gl_backend_fails_clearly(monkeypatch):
