@@ -15,6 +15,8 @@ import tempfile
 import torch
 from rsl_rl.runners import OnPolicyRunner
 
+from gimwarp.logger import DeviceLogger
+
 
 def atomic_torch_save(obj, path: str) -> None:
     """torch.save through a temporary file in the same folder and os.replace: a crash mid-write
@@ -80,6 +82,17 @@ class GIMRunner(OnPolicyRunner):
     def __init__(self, env, train_cfg: dict, log_dir: str | None, device: str, resolved_config: dict):
         super().__init__(env, train_cfg, log_dir=log_dir, device=device)
         self.resolved_config = resolved_config
+        # Same arguments as the parent's Logger; per-step bookkeeping stays on the device.
+        self.logger = DeviceLogger(
+            log_dir=log_dir,
+            cfg=self.cfg,
+            env_cfg=self.env.cfg,
+            num_envs=self.env.num_envs,
+            is_distributed=self.is_distributed,
+            gpu_world_size=self.gpu_world_size,
+            gpu_global_rank=self.gpu_global_rank,
+            device=self.device,
+        )
 
     def save(self, path: str, infos: dict | None = None) -> None:
         saved = self.alg.save()

@@ -1,0 +1,53 @@
+"""rsl-rl's Logger without a host synchronisation per env step.
+
+rsl-rl's Logger.process_env_step finds finished episodes with `dones.nonzero().cpu()` on every
+step, which makes the host wait for the device each step and stalls the launch queue. Here the
+episode returns and lengths of finished episodes are accumulated on the device and read once per
+iteration, in `log`. "Mean reward" / "Mean episode length" are then the means over the episodes
+that finished during the iteration (rsl-rl's are over the last 100 episodes; with thousands of
+envs an iteration ends far more than 100).
+"""
+
+from __future__ import annotations
+
+import torch
+from rsl_rl.utils.logger import Logger
+
+
+class DeviceLogger(Logger):
+    """Logger whose per-step bookkeeping stays on the device (no sync until `log`)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        # finished episodes this iteration: (return sum, length sum, count)
+        self._finished = torch.zeros(3, dtype=torch.float64, device=self.device)
+
+    def process_env_step(self, rewards, dones, extras, intrinsic_rewards=None) -> None:
+        if self.writer is None:
+            return
+        if intrinsic_rewards is not None:  # RND's split returns are rsl-rl's own path
+            return super().process_env_step(rewards, dones, extras, intrinsic_rewards)
+        if "episode" in extras:
+            self.ep_extras.append(extras["episode"])
+        elif "log" in extras:
+            self.ep_extras.append(extras["log"])
+        self.cur_reward_sum += rewards
+        self.cur_episode_length += 1
+        done = (dones > 0).to(self.cur_reward_sum.dtype)
+        self._finished[0] += (self.cur_reward_sum * done).sum()
+        self._finished[1] += (self.cur_episode_length * done).sum()
+        self._finished[2] += done.sum()
+        keep = 1.0 - done
+        self.cur_reward_sum *= keep
+        self.cur_episode_length *= keep
+
+    def log(self, *args, **kwargs) -> None:
+        if self.writer is not None:
+            total_return, total_length, count = self._finished.tolist()  # the one read per iteration
+            if count > 0:
+                self.rewbuffer.clear()
+                self.lenbuffer.clear()
+                self.rewbuffer.append(total_return / count)
+                self.lenbuffer.append(total_length / count)
+            self._finished.zero_()
+        super().log(*args, **kwargs)
