@@ -12,6 +12,7 @@ and on Ctrl-C), and at the end the deployable policy (policy.onnx, policy.pt, gi
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import sys
 import time
@@ -21,7 +22,7 @@ import tyro
 import warp as wp
 
 from gimwarp.config import replace, validate
-from gimwarp.config_io import from_dict, save_yaml, to_dict
+from gimwarp.config_io import atomic_write_text, from_dict, save_yaml, to_dict
 from gimwarp.train_config import VARIANTS, TrainConfig, apply_variant, rsl_rl_config
 
 
@@ -93,6 +94,32 @@ def build_config(args: TrainArgs, on_gpu: bool) -> TrainConfig:
     return cfg
 
 
+def run_info(device: wp.Device, world_size: int) -> dict:
+    """What a reported figure needs beside the config: card, versions, commit, command line."""
+    import platform
+    import subprocess
+
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            cwd=os.path.dirname(os.path.abspath(__file__)),
+            timeout=10,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        commit = ""
+    card = torch.cuda.get_device_name(device.ordinal) if device.is_cuda else platform.processor() or "CPU"
+    return {
+        "card": card,
+        "world_size": world_size,
+        "commit": commit,
+        "date": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+        "command": " ".join(sys.argv),
+        "versions": {"torch": torch.__version__, "warp": wp.__version__},
+    }
+
+
 def resolve_device(name: str | None) -> wp.Device:
     try:
         return wp.get_device(name)
@@ -135,6 +162,9 @@ def setup(args: TrainArgs):
     if rank == 0:
         os.makedirs(log_dir, exist_ok=True)
         save_yaml(cfg, os.path.join(log_dir, "config.yaml"))
+        atomic_write_text(
+            os.path.join(log_dir, "run_info.json"), json.dumps(run_info(device, world), indent=1)
+        )
 
     from gimwarp.env import Go2Env
     from gimwarp.runner import GIMRunner

@@ -52,6 +52,8 @@ def test_every_variant_trains_with_finite_losses(tmp_path, variant):
     if variant != "ppo":
         assert "estimator_optimizer_state_dict" in ckpt
     assert (tmp_path / variant / "run" / "config.yaml").is_file()
+    info = json.loads((tmp_path / variant / "run" / "run_info.json").read_text())
+    assert info["card"] and info["versions"]["warp"] and info["world_size"] == 1
 
 
 def _params(path):
