@@ -60,6 +60,30 @@ def bench_gim(num_envs: int, device: wp.Device, steps: int, dim: int, window: in
     return graph, eager
 
 
+def bench_physics(mjcf: str, num_envs: int, device: wp.Device, steps: int) -> float:
+    """Seconds per raw mujoco_warp.step of the given MJCF at nworld = num_envs (graph on CUDA): the
+    2 % budget of the GIM update is measured against this, in the same run."""
+    import mujoco
+    import mujoco_warp as mjw
+
+    mjm = mujoco.MjModel.from_xml_path(mjcf)
+    mjd = mujoco.MjData(mjm)
+    if mjm.nkey:
+        mujoco.mj_resetDataKeyframe(mjm, mjd, 0)
+    mujoco.mj_forward(mjm, mjd)
+    with wp.ScopedDevice(device):
+        m = mjw.put_model(mjm)
+        m.opt.warn_overflow = 0
+        d = mjw.put_data(mjm, mjd, nworld=num_envs, nconmax=16, njmax=96)
+        mjw.step(m, d)  # load every kernel before timing / capture
+        if not device.is_cuda:
+            return _time(lambda: mjw.step(m, d), device, max(steps // 10, 1), warmup=1)
+        with wp.ScopedCapture() as cap:
+            for _ in range(steps):
+                mjw.step(m, d)
+        return _time(lambda: wp.capture_launch(cap.graph), device, 3, warmup=1) / steps
+
+
 def bench_stack(num_envs: int, device: wp.Device, steps: int, history: int = 6) -> float:
     tdev = wp.device_to_torch(device)
     obs = torch.randn((num_envs, NUM_CHANNELS), device=tdev)
@@ -122,6 +146,11 @@ def main() -> None:
     p.add_argument("--learn-iters", type=int, default=20)
     p.add_argument("--dim", type=int, default=10)
     p.add_argument("--window", type=int, default=6)
+    p.add_argument(
+        "--physics-mjcf",
+        default=None,
+        help="also time raw mujoco_warp.step of this MJCF (e.g. assets/go2/go2.xml) per num_envs",
+    )
     args = p.parse_args()
 
     wp.config.quiet = True
@@ -136,12 +165,19 @@ def main() -> None:
 
     print()
     print("per rollout step (us)")
-    print(f"{'num_envs':>9} | {'GIM update':>10} | {'GIM eager':>9} | {'GIM GB/s':>8} | {'stack 6x45':>10}")
+    header = f"{'num_envs':>9} | {'GIM update':>10} | {'GIM eager':>9} | {'GIM GB/s':>8} | {'stack 6x45':>10}"
+    if args.physics_mjcf:
+        header += f" | {'physics step':>12} | {'GIM/physics':>11}"
+    print(header)
     for n in args.num_envs:
         gim, eager = bench_gim(n, device, args.graph_steps, args.dim, args.window)
         stack = bench_stack(n, device, args.graph_steps)
         gbs = n * NUM_CHANNELS * bytes_per / gim / 1e9
-        print(f"{n:>9} | {gim * 1e6:>10.1f} | {eager * 1e6:>9.1f} | {gbs:>8.1f} | {stack * 1e6:>10.1f}")
+        row = f"{n:>9} | {gim * 1e6:>10.1f} | {eager * 1e6:>9.1f} | {gbs:>8.1f} | {stack * 1e6:>10.1f}"
+        if args.physics_mjcf:
+            phys = bench_physics(args.physics_mjcf, n, device, args.graph_steps)
+            row += f" | {phys * 1e6:>12.1f} | {100 * gim / phys:>10.2f}%"
+        print(row)
     if device.is_cuda:
         print(
             f"(GIM update: inside a CUDA graph of {args.graph_steps} updates; eager: one wp.launch per step)"
