@@ -52,6 +52,9 @@ class TrainArgs:
     """Run folder name; empty: a timestamp with the seed."""
     export: bool = True
     """Export the policy (ONNX, TorchScript, GIM matrices) at the end."""
+    checkpoint_env_state: bool = True
+    """Store the env's device state in checkpoints, so a resume continues exactly (bit for bit on
+    CPU); --no-checkpoint-env-state keeps checkpoints small (a few MB) and restarts the envs."""
     distributed: bool = False
     """Multi-process training under torchrun: rank r simulates --num-envs envs on cuda:r (or the
     CPU with --device cpu, over gloo), with env seed + 1000 r on the same terrain grid; gradients are
@@ -172,7 +175,12 @@ def setup(args: TrainArgs):
     env = Go2Env(cfg.env, device=str(device))
     env.log_interval = cfg.num_steps_per_env
     runner = GIMRunner(
-        env, rsl_rl_config(cfg, run_name), log_dir if rank == 0 else None, str(env.device), to_dict(cfg)
+        env,
+        rsl_rl_config(cfg, run_name),
+        log_dir if rank == 0 else None,
+        str(env.device),
+        to_dict(cfg),
+        save_env_state=args.checkpoint_env_state,
     )
     if args.resume:
         runner.load(args.resume)

@@ -79,9 +79,20 @@ class GIMRunner(OnPolicyRunner):
         if not on_cpu:
             torch.cuda.set_device(local_rank)
 
-    def __init__(self, env, train_cfg: dict, log_dir: str | None, device: str, resolved_config: dict):
+    def __init__(
+        self,
+        env,
+        train_cfg: dict,
+        log_dir: str | None,
+        device: str,
+        resolved_config: dict,
+        save_env_state: bool = True,
+    ):
         super().__init__(env, train_cfg, log_dir=log_dir, device=device)
         self.resolved_config = resolved_config
+        self.save_env_state = save_env_state
+        """Put the env's device state in checkpoints (exact resume; ~7 KB per env). Without it a
+        checkpoint is a few MB and a resume starts the envs afresh."""
         # Same arguments as the parent's Logger; per-step bookkeeping stays on the device.
         self.logger = DeviceLogger(
             log_dir=log_dir,
@@ -99,7 +110,8 @@ class GIMRunner(OnPolicyRunner):
         saved["iter"] = self.current_learning_iteration
         saved["infos"] = infos
         saved["config"] = self.resolved_config
-        saved["env_state"] = self.env.state_dict()
+        if self.save_env_state:
+            saved["env_state"] = self.env.state_dict()
         saved["rng"] = rng_state()
         atomic_torch_save(saved, path)
         self.logger.save_model(path, self.current_learning_iteration)

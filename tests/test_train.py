@@ -72,6 +72,13 @@ def test_resume_equals_an_uninterrupted_run(tmp_path):
         assert torch.equal(p_full[k], p_res[k]), k
 
 
+def test_small_checkpoints_without_env_state_still_resume(tmp_path):
+    part = train.main(_args(tmp_path / "b", max_iterations=1, checkpoint_env_state=False))
+    assert "env_state" not in torch.load(part, weights_only=False)
+    resumed = train.main(_args(tmp_path / "c", max_iterations=1, resume=part))
+    assert torch.load(resumed, weights_only=False)["iter"] == 1
+
+
 @pytest.mark.parametrize(
     ("kwargs", "flag"),
     [
