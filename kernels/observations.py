@@ -16,7 +16,7 @@ import warp as wp
 from kernels.heightfield import hfield_height
 from kernels.random import STREAM_NOISE, env_rng
 
-NUM_ACTOR_OBS = 45
+NUM_ACTOR_OBS = wp.constant(45)
 NUM_SCAN_POINTS = 187
 NUM_CRITIC_OBS = NUM_ACTOR_OBS + 3 + 3 + NUM_SCAN_POINTS
 NUM_ESTIMATOR_TARGET = NUM_ACTOR_OBS
@@ -87,6 +87,46 @@ def _sample_terrain_heights(
         base_height_out[worldid] = h
 
 
+@wp.func
+def _proprio_value(
+    i: int,
+    worldid: int,
+    scales: ObsScales,
+    default_qpos: wp.array(dtype=float),
+    base_ang_vel: wp.array(dtype=wp.vec3),
+    projected_gravity: wp.array(dtype=wp.vec3),
+    joint_pos: wp.array2d(dtype=float),
+    joint_vel: wp.array2d(dtype=float),
+    action: wp.array2d(dtype=float),
+) -> float:
+    """Entry i in [3, 45) of the noiseless, unclipped one-step observation (the layout, once)."""
+    if i < 6:
+        return base_ang_vel[worldid][i - 3] * scales.ang_vel
+    if i < 9:
+        return projected_gravity[worldid][i - 6]
+    if i < 21:
+        return (joint_pos[worldid, i - 9] - default_qpos[i - 9]) * scales.dof_pos
+    if i < 33:
+        return joint_vel[worldid, i - 21] * scales.dof_vel
+    return action[worldid, i - 33]
+
+
+@wp.func
+def _noise_amplitude(i: int, scales: ObsScales) -> float:
+    """Uniform noise amplitude of entry i of the actor observation (0: command and action)."""
+    if i < 3:
+        return 0.0
+    if i < 6:
+        return scales.noise_ang_vel
+    if i < 9:
+        return scales.noise_gravity
+    if i < 21:
+        return scales.noise_dof_pos
+    if i < 33:
+        return scales.noise_dof_vel
+    return 0.0
+
+
 @wp.kernel
 def _compute_observations(
     # in
@@ -113,36 +153,19 @@ def _compute_observations(
     rng = env_rng(seed, STREAM_NOISE, step[0], worldid)
     lim = scales.clip
     cmd = command[worldid]
-    w = base_ang_vel[worldid]
-    g = projected_gravity[worldid]
     for k in range(3):
-        v = cmd[k] * scales.command[k]
-        critic_out[worldid, k] = wp.clamp(v, -lim, lim)
-        actor_out[worldid, k] = wp.clamp(v, -lim, lim)
-        v = w[k] * scales.ang_vel
-        critic_out[worldid, 3 + k] = wp.clamp(v, -lim, lim)
-        if add_noise:
-            v += (2.0 * wp.randf(rng) - 1.0) * scales.noise_ang_vel
-        actor_out[worldid, 3 + k] = wp.clamp(v, -lim, lim)
-        v = g[k]
-        critic_out[worldid, 6 + k] = wp.clamp(v, -lim, lim)
-        if add_noise:
-            v += (2.0 * wp.randf(rng) - 1.0) * scales.noise_gravity
-        actor_out[worldid, 6 + k] = wp.clamp(v, -lim, lim)
-    for j in range(12):
-        v = (joint_pos[worldid, j] - default_qpos[j]) * scales.dof_pos
-        critic_out[worldid, 9 + j] = wp.clamp(v, -lim, lim)
-        if add_noise:
-            v += (2.0 * wp.randf(rng) - 1.0) * scales.noise_dof_pos
-        actor_out[worldid, 9 + j] = wp.clamp(v, -lim, lim)
-        v = joint_vel[worldid, j] * scales.dof_vel
-        critic_out[worldid, 21 + j] = wp.clamp(v, -lim, lim)
-        if add_noise:
-            v += (2.0 * wp.randf(rng) - 1.0) * scales.noise_dof_vel
-        actor_out[worldid, 21 + j] = wp.clamp(v, -lim, lim)
-        v = action[worldid, j]
-        critic_out[worldid, 33 + j] = wp.clamp(v, -lim, lim)
-        actor_out[worldid, 33 + j] = wp.clamp(v, -lim, lim)
+        v = wp.clamp(cmd[k] * scales.command[k], -lim, lim)
+        critic_out[worldid, k] = v
+        actor_out[worldid, k] = v
+    for i in range(3, NUM_ACTOR_OBS):
+        v = _proprio_value(
+            i, worldid, scales, default_qpos, base_ang_vel, projected_gravity, joint_pos, joint_vel, action
+        )
+        critic_out[worldid, i] = wp.clamp(v, -lim, lim)
+        amplitude = _noise_amplitude(i, scales)
+        if add_noise and amplitude > 0.0:
+            v += (2.0 * wp.randf(rng) - 1.0) * amplitude
+        actor_out[worldid, i] = wp.clamp(v, -lim, lim)
     u = base_lin_vel[worldid]
     f = force[worldid]
     for k in range(3):
@@ -170,19 +193,14 @@ def _compute_estimator_target(
 ):
     worldid = wp.tid()
     lim = scales.clip
-    w = base_ang_vel[worldid]
-    g = projected_gravity[worldid]
+    for i in range(3, NUM_ACTOR_OBS):
+        v = _proprio_value(
+            i, worldid, scales, default_qpos, base_ang_vel, projected_gravity, joint_pos, joint_vel, action
+        )
+        target_out[worldid, i - 3] = wp.clamp(v, -lim, lim)
     u = base_lin_vel[worldid]
     for k in range(3):
-        target_out[worldid, k] = wp.clamp(w[k] * scales.ang_vel, -lim, lim)
-        target_out[worldid, 3 + k] = wp.clamp(g[k], -lim, lim)
-        target_out[worldid, 42 + k] = wp.clamp(u[k] * scales.lin_vel, -lim, lim)
-    for j in range(12):
-        target_out[worldid, 6 + j] = wp.clamp(
-            (joint_pos[worldid, j] - default_qpos[j]) * scales.dof_pos, -lim, lim
-        )
-        target_out[worldid, 18 + j] = wp.clamp(joint_vel[worldid, j] * scales.dof_vel, -lim, lim)
-        target_out[worldid, 30 + j] = wp.clamp(action[worldid, j], -lim, lim)
+        target_out[worldid, NUM_ACTOR_OBS - 3 + k] = wp.clamp(u[k] * scales.lin_vel, -lim, lim)
 
 
 @wp.kernel
