@@ -26,8 +26,9 @@ class SimConfig:
     njmax: int = 160
     """Constraint rows per world (a pyramidal contact of condim 3 takes 4, joint limits 1 each)."""
     leg_collisions: bool = True
-    """Keep the thigh/calf capsules colliding with the terrain (they feed the collision penalty and
-    cost physics time). Switched off automatically when the collision reward weight is 0."""
+    """Let the thigh/calf capsules collide with the terrain (knees on stair edges; they also feed
+    the collision penalty). Off is faster, but a folded leg then sinks through the ground: 64 randomised
+    robots under zero actions on flat ground fell 57 times in 2 s instead of 16 (CPU)."""
 
 
 @dataclass
@@ -156,12 +157,13 @@ class RewardConfig:
             "foot_clearance": -0.01,
             "action_rate": -0.01,
             "smoothness": -0.01,
-            "collision": -1.0,
+            "collision": 0.0,
             "dof_pos_limits": -10.0,
         }
     )
-    """Weight per term (kernels.rewards.REWARD_TERMS); 0 skips the term. collision and
-    dof_pos_limits are the usual Go2 additions (unitree_rl_gym values)."""
+    """Weight per term (kernels.rewards.REWARD_TERMS); 0 skips the term. HIMloco's terms and
+    weights, plus dof_pos_limits (unitree_rl_gym's Go2 value; zero inside the soft limits).
+    collision (unitree_rl_gym: -1) is available and off, as in HIMloco."""
     tracking_sigma: float = 0.25
     """Width of the exponential tracking kernels."""
     base_height_target: float = go2.NOMINAL_BASE_HEIGHT
@@ -170,6 +172,12 @@ class RewardConfig:
     clearance_target: float = -0.18
     """Target foot height in the base frame while swinging: 8 cm above the Go2's stance
     (-0.245 m), the same lift as HIMloco's -0.20 m on the taller Go1."""
+    only_positive_rewards: bool = True
+    """Clip each step's total reward at 0 (legged_gym's default). RECIPE gives HIMloco's False; with
+    it the early per-step total was negative (action-rate, smoothness, lin_vel_z penalties at the
+    initial action std 1) and the policy learned to fall at once: CPU, 64 envs, flat, gimloco, mean
+    episode length 111 steps at iteration 4, 17 from iteration 39 on, with or without the collision
+    penalty."""
     soft_dof_pos_limit: float = 0.9
     """Fraction of each joint's range inside which no limit penalty applies."""
 

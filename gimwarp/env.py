@@ -179,6 +179,7 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
             self.dt,
             r.base_height_target,
             r.clearance_target,
+            r.only_positive_rewards,
             self.soft_lower,
             self.soft_upper,
             self.command,

@@ -58,7 +58,7 @@ def build_scene(cfg: EnvConfig) -> Scene:
         conaffinity=0,
         remove_geom="floor",
     )
-    if not cfg.sim.leg_collisions or cfg.rewards.weights.get("collision", 0.0) == 0.0:
+    if not cfg.sim.leg_collisions:
         for name in go2.LEG_COLLISION_GEOMS:
             g = spec.geom(name)
             g.contype, g.conaffinity = 0, 0

@@ -3,7 +3,7 @@
 Each term is a raw, unscaled quantity; the host folds its weight and the policy dt into one scale
 (`reward_scales`), so the kernel's total is sum_i scale_i * term_i. A term whose scale is exactly 0
 is skipped (not computed), so a disabled term costs nothing and its episode-sum column stays 0.
-The total is not clipped (only_positive_rewards is False).
+The total is clipped at 0 when `only_positive` is set (legged_gym's only_positive_rewards).
 
 Terms, in REWARD_TERMS order (v, w: base-frame linear and angular velocity, g: projected gravity):
   tracking_lin_vel  exp(-|cmd_xy - v_xy|^2 / sigma)
@@ -115,6 +115,7 @@ def _compute_rewards(
     dt: float,
     base_height_target: float,
     clearance_target: float,
+    only_positive: int,
     soft_lower: wp.array(dtype=float),
     soft_upper: wp.array(dtype=float),
     command: wp.array(dtype=wp.vec3),
@@ -234,6 +235,10 @@ def _compute_rewards(
             excess += wp.max(soft_lower[j] - qj, 0.0) + wp.max(qj - soft_upper[j], 0.0)
         total += _record_term(s, excess, worldid, _DOF_POS_LIMITS, episode_sums_out)
 
+    if only_positive:
+        # legged_gym's only_positive_rewards: a negative step total is clipped to 0, so that ending
+        # an episode early is never the way to a higher return (the episode sums stay unclipped).
+        total = wp.max(total, 0.0)
     reward_out[worldid] = total
 
 
@@ -243,6 +248,7 @@ def compute_rewards(
     dt: float,
     base_height_target: float,
     clearance_target: float,
+    only_positive: bool,
     soft_lower: wp.array,
     soft_upper: wp.array,
     command: wp.array,
@@ -273,6 +279,7 @@ def compute_rewards(
       dt: policy step in seconds, for the joint accelerations.
       base_height_target: target base height above the terrain, m.
       clearance_target: target foot z in the base frame, m (-0.20: below the base).
+      only_positive: clip the step total at 0 (legged_gym's only_positive_rewards).
       soft_lower, soft_upper: (njoint,) soft joint position limits, rad.
       command: (nworld,) commanded (vx, vy, wz): base-frame m/s and rad/s.
       base_pos: (nworld,) base position, world frame.
@@ -305,6 +312,7 @@ def compute_rewards(
             dt,
             base_height_target,
             clearance_target,
+            int(only_positive),
             soft_lower,
             soft_upper,
             command,

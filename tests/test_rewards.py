@@ -9,7 +9,13 @@ from kernels.rewards import NUM_TERMS, REWARD_TERMS, compute_rewards, reward_sca
 N = 64
 NJ = 12
 DT = 0.02
-PARAMS = {"tracking_sigma": 0.25, "dt": DT, "base_height_target": 0.30, "clearance_target": -0.20}
+PARAMS = {
+    "tracking_sigma": 0.25,
+    "dt": DT,
+    "base_height_target": 0.30,
+    "clearance_target": -0.20,
+    "only_positive": False,
+}
 # Go2-like soft limits (hip, thigh, calf per leg), narrowed as legged_gym's soft_dof_pos_limit does.
 SOFT_LOWER = np.tile([-0.95, -1.4, -2.6], 4).astype(np.float32)
 SOFT_UPPER = np.tile([0.95, 3.3, -0.9], 4).astype(np.float32)
@@ -146,8 +152,9 @@ def _to_warp(name: str, x: np.ndarray) -> wp.array:
 class _Rewards:
     """Device arrays for one batch of states; `step` launches the kernel on a new state."""
 
-    def __init__(self, device: str, scales: np.ndarray, n: int):
+    def __init__(self, device: str, scales: np.ndarray, n: int, only_positive: bool = False):
         self.device = device
+        self.params = {**PARAMS, "only_positive": only_positive}
         with wp.ScopedDevice(device):
             self.scales = wp.array(np.asarray(scales, dtype=np.float32))
             self.lower = wp.array(SOFT_LOWER)
@@ -159,7 +166,7 @@ class _Rewards:
         with wp.ScopedDevice(self.device):
             compute_rewards(
                 self.scales,
-                *PARAMS.values(),
+                *self.params.values(),
                 self.lower,
                 self.upper,
                 *(_to_warp(k, st[k]) for k in INPUTS),
@@ -331,3 +338,13 @@ def test_compute_rewards_rejects_wrong_scale_count(device):
     rewards = _Rewards(device, np.zeros(NUM_TERMS - 1, dtype=np.float32), N)
     with pytest.raises(ValueError, match="scales"):
         rewards.step(_random_state(np.random.default_rng(6)))
+
+
+def test_only_positive_clips_the_total_but_not_the_episode_sums(device):
+    st = _random_state(np.random.default_rng(3))
+    scales = reward_scales(WEIGHTS, DT)
+    plain, sums = _Rewards(device, scales, len(st["command"])).step(st)
+    assert np.any(plain < 0)
+    clipped, sums_clipped = _Rewards(device, scales, len(st["command"]), only_positive=True).step(st)
+    np.testing.assert_allclose(clipped, np.maximum(plain, 0.0), rtol=1e-6, atol=1e-9)
+    np.testing.assert_array_equal(sums_clipped, sums)
