@@ -78,6 +78,7 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
         """Replay the step as a CUDA graph (on CUDA); False launches every kernel each step."""
         self._steps_eager = 0
         self._steps_since_log = 0
+        self._running_at_last_log = torch.zeros(rewards.NUM_TERMS, device=self.device)
         self.extras: dict = {}
         self._first_reset()
         self.startup_seconds["total"] = time.perf_counter() - t0

@@ -80,17 +80,23 @@ class EnvLogMixin:
     # Logging (device reductions; the host reads them once per log interval)
 
     def episode_log(self) -> dict[str, torch.Tensor]:
-        """Means over the episodes that finished since the last call, then the accumulators restart.
+        """The log of the interval since the last call; then the accumulators restart.
 
-        Reward terms are per second of episode (legged_gym); NLTS / NATS are the per-step linear and
-        angular tracking scores exp(-err^2 / sigma) (the paper's Fig. 4), from the same sums.
+        Episode_Reward/*: per second of episode, over the episodes that finished (legged_gym).
+        Metrics/NLTS, NATS: the per-step tracking scores exp(-err^2 / sigma) of the paper's Fig. 4,
+        averaged over every env and step of the interval (finished or not), so they are defined
+        even when no episode ended: the reward sums grown in place since the last call plus those
+        that finished episodes moved into the log accumulators.
         """
         with wp.ScopedDevice(self.wp_device):
             curriculum.mean_terrain_level(self.terrain_level, self.mean_terrain_level)
             sums = wp.to_torch(self.log_sums)
             counts = wp.to_torch(self.log_counts).to(torch.float32)
             episodes = counts[0].clamp(min=1.0)
-            steps = counts[1].clamp(min=1.0)
+            running = wp.to_torch(self.episode_sums).sum(dim=0)
+            interval = running - self._running_at_last_log + sums  # all reward of the interval, per term
+            self._running_at_last_log = running
+            env_steps = float(max(self._steps_since_log, 1) * self.num_envs)
             log = {}
             for i, name in enumerate(rewards.REWARD_TERMS):
                 if self.reward_scales_np[i] != 0.0:
@@ -101,9 +107,9 @@ class EnvLogMixin:
                 rewards.REWARD_TERMS.index("tracking_ang_vel"),
             )
             if scales[lin] != 0.0:
-                log["Metrics/NLTS"] = sums[lin] / float(scales[lin]) / steps
+                log["Metrics/NLTS"] = interval[lin] / float(scales[lin]) / env_steps
             if scales[ang] != 0.0:
-                log["Metrics/NATS"] = sums[ang] / float(scales[ang]) / steps
+                log["Metrics/NATS"] = interval[ang] / float(scales[ang]) / env_steps
             log["Curriculum/terrain_level"] = wp.to_torch(self.mean_terrain_level)[0].clone()
             log["Curriculum/max_command_x"] = wp.to_torch(self.lin_x_range)[1].clone()
             counters = wp.to_torch(self.counters).to(torch.float32)

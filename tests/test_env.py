@@ -212,3 +212,19 @@ def test_every_env_starts_with_a_fresh_command(device):
     assert np.all(target != 0.0)  # drawn for every env, not only those whose timer hit zero
     cmd = env.command.numpy()
     assert np.count_nonzero(np.abs(cmd[:, :2]).sum(1)) > 32  # most xy commands are above the 0.2 cut
+
+
+def test_tracking_scores_cover_every_step_even_when_no_episode_ends(device):
+    env = Go2Env(quiet_flat_cfg(4), device=device)
+    env.log_interval = 10
+    zero = torch.zeros((4, 12), device=env.device)
+    scores = []
+    for _ in range(10):
+        _, _, done, extras = env.step(zero)
+        # no reset and no xy resample in these steps: the state the reward kernel saw is this one
+        err = env.command.numpy()[:, :2] - env.base_lin_vel.numpy()[:, :2]
+        scores.append(np.exp(-np.sum(err * err, axis=1) / 0.25))
+    assert not done.any() and "log" in extras
+    log = extras["log"]
+    assert log["Episode/finished"].item() == 0
+    np.testing.assert_allclose(log["Metrics/NLTS"].item(), np.mean(scores), rtol=1e-4)
