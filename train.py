@@ -55,6 +55,9 @@ class TrainArgs:
     checkpoint_env_state: bool = True
     """Store the env's device state in checkpoints, so a resume continues exactly (bit for bit on
     CPU); --no-checkpoint-env-state keeps checkpoints small (a few MB) and restarts the envs."""
+    max_minutes: float | None = None
+    """Stop after the first iteration that ends past this many minutes of training (start-up not
+    counted), save and export as at the end of a run; None: run all iterations."""
     distributed: bool = False
     """Multi-process training under torchrun: rank r simulates --num-envs envs on cuda:r (or the
     CPU with --device cpu, over gloo), with env seed + 1000 r on the same terrain grid; gradients are
@@ -136,6 +139,8 @@ def setup(args: TrainArgs):
     """Validate, build the env and the runner (and load --resume): (runner, TrainConfig, rank)."""
     from gimwarp.runner import distributed_rank
 
+    if args.max_minutes is not None and not args.max_minutes > 0:
+        raise _fail("max_minutes", args.max_minutes, "> 0 (or None: no limit)")
     rank, local_rank, world = distributed_rank() if args.distributed else (0, 0, 1)
     if args.distributed and world < 2:
         raise _fail("distributed", True, "a torchrun launch with WORLD_SIZE >= 2")
@@ -181,6 +186,7 @@ def setup(args: TrainArgs):
         str(env.device),
         to_dict(cfg),
         save_env_state=args.checkpoint_env_state,
+        time_limit_s=None if args.max_minutes is None else 60 * args.max_minutes,
     )
     if args.resume:
         runner.load(args.resume)

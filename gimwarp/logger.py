@@ -19,6 +19,8 @@ class DeviceLogger(Logger):
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
+        self.after_log = None
+        """Called with the iteration number after each iteration's log (the runner's time limit)."""
         # finished episodes this iteration: (return sum, length sum, count)
         self._finished = torch.zeros(3, dtype=torch.float64, device=self.device)
 
@@ -51,3 +53,5 @@ class DeviceLogger(Logger):
                 self.lenbuffer.append(total_length / count)
             self._finished.zero_()
         super().log(*args, **kwargs)
+        if self.after_log is not None:
+            self.after_log(kwargs["it"])

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import time
 
 import torch
 from rsl_rl.runners import OnPolicyRunner
@@ -54,6 +55,10 @@ def distributed_rank() -> tuple[int, int, int]:
     return int(os.getenv("RANK", "0")), int(os.getenv("LOCAL_RANK", "0")), int(os.getenv("WORLD_SIZE", "1"))
 
 
+class TimeLimitReached(Exception):
+    """Raised after the iteration that ended past the runner's time limit (caught in `learn`)."""
+
+
 class GIMRunner(OnPolicyRunner):
     """OnPolicyRunner + env state in checkpoints, atomic saves, resume at the next iteration, and
     multi-process training on CPU (gloo) as well as on GPUs (NCCL)."""
@@ -87,12 +92,17 @@ class GIMRunner(OnPolicyRunner):
         device: str,
         resolved_config: dict,
         save_env_state: bool = True,
+        time_limit_s: float | None = None,
     ):
         super().__init__(env, train_cfg, log_dir=log_dir, device=device)
         self.resolved_config = resolved_config
         self.save_env_state = save_env_state
         """Put the env's device state in checkpoints (exact resume; ~7 KB per env). Without it a
         checkpoint is a few MB and a resume starts the envs afresh."""
+        self.time_limit_s = time_limit_s
+        """Stop after the first iteration that ends this many seconds after `learn` began (then
+        save and return as at the end of a run): a chunk of a long run fits a bounded job."""
+        self._learn_start = 0.0
         # Same arguments as the parent's Logger; per-step bookkeeping stays on the device.
         self.logger = DeviceLogger(
             log_dir=log_dir,
@@ -104,6 +114,28 @@ class GIMRunner(OnPolicyRunner):
             gpu_global_rank=self.gpu_global_rank,
             device=self.device,
         )
+        self.logger.after_log = self._check_time_limit
+
+    def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+        self._learn_start = time.monotonic()
+        try:
+            super().learn(num_learning_iterations, init_at_random_ep_len)
+        except TimeLimitReached:
+            if self.logger.writer is not None:
+                self.save(self.checkpoint_path())
+                self.logger.writer.flush()
+            minutes = self.time_limit_s / 60
+            print(f"Time limit of {minutes:g} min reached after iteration {self.current_learning_iteration}")
+
+    def _check_time_limit(self, it: int) -> None:
+        if self.time_limit_s is None:
+            return
+        over = torch.tensor(float(time.monotonic() - self._learn_start >= self.time_limit_s))
+        if self.is_distributed:  # rank 0's clock decides, so that every rank stops at the same iteration
+            over = over.to(self.device)
+            torch.distributed.broadcast(over, src=0)
+        if over.item():
+            raise TimeLimitReached
 
     def save(self, path: str, infos: dict | None = None) -> None:
         saved = self.alg.save()

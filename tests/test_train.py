@@ -79,6 +79,16 @@ def test_small_checkpoints_without_env_state_still_resume(tmp_path):
     assert torch.load(resumed, weights_only=False)["iter"] == 1
 
 
+def test_time_limit_stops_after_the_iteration_that_passes_it(tmp_path):
+    # A limit of 1 ms is passed by the first iteration: it alone runs, is saved and exported.
+    final = train.main(_args(tmp_path, max_iterations=50, max_minutes=1e-3 / 60, export=True))
+    ckpt = torch.load(final, weights_only=False)
+    assert ckpt["iter"] == 0 and final.endswith("model_0.pt")
+    assert (tmp_path / "gimloco" / "run" / "policy.onnx").is_file()
+    resumed = train.main(_args(tmp_path / "c", max_iterations=2, resume=final))
+    assert torch.load(resumed, weights_only=False)["iter"] == 2
+
+
 @pytest.mark.parametrize(
     ("kwargs", "flag"),
     [
@@ -88,6 +98,7 @@ def test_small_checkpoints_without_env_state_still_resume(tmp_path):
         ({"num_steps_per_env": 0}, "--num-steps-per-env"),
         ({"device": "tpu"}, "--device"),
         ({"resume": "/no/such/model.pt"}, "--resume"),
+        ({"max_minutes": 0.0}, "--max-minutes"),
     ],
 )
 def test_bad_flags_fail_before_any_work(tmp_path, kwargs, flag):
