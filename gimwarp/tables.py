@@ -16,6 +16,10 @@ max velocity command "Curriculum/max_command_x" (MVC); timings "Perf/collection_
   deviation (ddof 1; NaN for a single seed) of those values over its runs (seeds).
 - Table IV: per run, the mean learning and collection time per iteration, skipping the first
   iteration (it includes compilation / graph capture); per variant, the mean over its runs.
+- Time to a target (issue "Train on the GPU": NLTS >= 0.8 on flat ground, mean terrain level >= 5
+  on the grid): per run, the first iteration whose value reaches the target and the training time
+  until the end of it, the sum of collection + learning times of that iteration and every earlier
+  one (start-up excluded; it adds up across resumed chunks, where wall-clock stamps would not).
 - Fig. 4: four panels (NLTS, NATS, MRTL, MVC) against the iteration; per variant the mean over its
   runs and a +- one standard deviation band, over the iterations every run of the variant logged.
 """
@@ -150,8 +154,33 @@ def per_iteration_time(values: np.ndarray) -> float:
     return float(np.mean(values[1:] if len(values) > 1 else values))
 
 
-def summarise(runs: list[Run], last_fraction: float = 0.1) -> dict:
-    """{"runs": per-run finals and times, "variants": per-variant means / stds / times}."""
+def time_to_reach(run: Run, tag: str, target: float) -> tuple[int | None, float]:
+    """(First iteration whose `tag` value is >= target, training minutes to the end of it); (None,
+    NaN) when it is never reached."""
+    if tag not in run.scalars:
+        return None, float("nan")
+    steps, values = run.scalars[tag]
+    hit = np.flatnonzero(values >= target)
+    if len(hit) == 0:
+        return None, float("nan")
+    it = int(steps[hit[0]])
+    seconds = 0.0
+    for time_tag in TIMES.values():
+        if time_tag not in run.scalars:
+            return it, float("nan")
+        t_steps, t_values = run.scalars[time_tag]
+        seconds += float(t_values[t_steps <= it].sum())
+    return it, seconds / 60.0
+
+
+DEFAULT_TARGETS = {"NLTS": 0.8, "MRTL": 5.0}
+"""Targets whose first crossing is reported (issue "Train on the GPU")."""
+
+
+def summarise(runs: list[Run], last_fraction: float = 0.1, targets: dict[str, float] | None = None) -> dict:
+    """{"runs": per-run finals, times and times to targets, "variants": per-variant means / stds /
+    times}."""
+    targets = DEFAULT_TARGETS if targets is None else targets
     per_run = []
     for r in runs:
         row = {"run": r.path, "variant": r.variant, "seed": r.seed, "num_envs": r.num_envs}
@@ -162,6 +191,10 @@ def summarise(runs: list[Run], last_fraction: float = 0.1) -> dict:
         for name, tag in TIMES.items():
             row[name] = per_iteration_time(r.scalars[tag][1]) if tag in r.scalars else float("nan")
         row["iteration_time"] = row["learning_time"] + row["collection_time"]
+        for name, target in targets.items():
+            row[f"{name}>={target:g} iteration"], row[f"{name}>={target:g} minutes"] = time_to_reach(
+                r, METRICS[name], target
+            )
         per_run.append(row)
     variants = {}
     for v in dict.fromkeys(r["variant"] for r in per_run):
@@ -178,7 +211,7 @@ def summarise(runs: list[Run], last_fraction: float = 0.1) -> dict:
         for name in (*METRICS, *TIMES, "iteration_time"):
             entry[f"{name}_mean"], entry[f"{name}_std"] = mean_std([r[name] for r in rows])
         variants[v] = entry
-    return {"last_fraction": last_fraction, "runs": per_run, "variants": variants}
+    return {"last_fraction": last_fraction, "targets": targets, "runs": per_run, "variants": variants}
 
 
 def curves(runs: list[Run], tag: str) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -238,6 +271,17 @@ def format_tables(summary: dict) -> str:
             f"  {n}: {e['runs']} run(s), seeds {e['seeds']}, num_envs {e['num_envs']}, "
             f"iterations {e['iterations']}"
         )
+    if summary.get("targets"):
+        lines += ["", "time to target (first iteration reaching it; training minutes to its end):"]
+        for r in summary["runs"]:
+            parts = []
+            for name, target in summary["targets"].items():
+                it, minutes = r[f"{name}>={target:g} iteration"], r[f"{name}>={target:g} minutes"]
+                parts.append(
+                    f"{name} >= {target:g}: "
+                    + ("not reached" if it is None else f"it {it}, {_fmt(minutes, 1)} min")
+                )
+            lines.append(f"  {r['run']} (seed {r['seed']}): " + "; ".join(parts))
     return "\n".join(lines)
 
 
@@ -285,6 +329,7 @@ def write_outputs(runs: list[Run], summary: dict, out_dir: str) -> list[str]:
     fields = ["variant", "runs", "seeds", "num_envs", "iterations", *stats]
     atomic_write_text(paths["tables.csv"], _csv(rows, fields))
     run_fields = ["run", "variant", "seed", "num_envs", "iterations", *METRICS, *TIMES, "iteration_time"]
+    run_fields += [k for k in summary["runs"][0] if ">=" in k] if summary["runs"] else []
     atomic_write_text(paths["runs.csv"], _csv(summary["runs"], run_fields))
     atomic_write_text(paths["tables.txt"], format_tables(summary) + "\n")
     fig = os.path.join(out_dir, "fig4.png")

@@ -271,6 +271,22 @@ def test_curves_average_over_seeds(synthetic_runs):
     assert std[-1] == pytest.approx(0.05)  # band: ddof 0 over the two seeds
 
 
+def test_time_to_target_sums_training_time(synthetic_runs):
+    from gimwarp import tables
+
+    runs, _ = synthetic_runs
+    by_seed = {r.seed: r for r in (tables.load_run(p) for p in runs) if r.variant == "gimloco"}
+    # seed 2 (final 0.8): NLTS 0.79 at iteration 18, 0.81 at 19 -> iteration 19; its time is the
+    # first iteration's 150 s plus 19 iterations of 2 + 1 s.
+    it, minutes = tables.time_to_reach(by_seed[2], "Metrics/NLTS", 0.8)
+    assert it == 19 and minutes == pytest.approx((150 + 19 * 3) / 60)
+    assert tables.time_to_reach(by_seed[1], "Metrics/NLTS", 0.8)[0] is None  # peaks at 0.71
+    assert tables.time_to_reach(by_seed[1], "Metrics/NLTS", -1.0) == (0, pytest.approx(150 / 60))
+    row = next(r for r in tables.summarise(list(by_seed.values()))["runs"] if r["seed"] == 2)
+    assert row["NLTS>=0.8 iteration"] == 19
+    assert row["MRTL>=5 iteration"] == 18  # 10 NLTS: 10 (0.3 + 0.01 it) < 5 until the jump at 18
+
+
 def test_tables_reductions():
     from gimwarp import tables
 
