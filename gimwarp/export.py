@@ -107,7 +107,7 @@ def export_checkpoint(checkpoint: str, out_dir: str | None = None) -> list[str]:
     onnx_path = os.path.join(out_dir, "policy.onnx")
     jit_path = os.path.join(out_dir, "policy.pt")
     info_path = os.path.join(out_dir, "gim.json")
-    onnx_model = actor.as_onnx(verbose=False)
+    onnx_model = actor.as_onnx()  # rsl-rl 5.5.2 dropped its verbose argument
     onnx_model.eval()
     tmp = onnx_path + ".tmp"
     torch.onnx.export(

@@ -401,7 +401,7 @@ def test_export_layout_and_normaliser():
     actor.train()
     actor.update_normalization(obs)
     actor.eval()
-    exported = actor.as_onnx(verbose=False)
+    exported = actor.as_onnx()
     assert exported.input_names == ["obs"] and exported.output_names == ["actions"]
     assert exported.group_slices == {"policy": (0, 45), "history": (45, 315)}
     assert exported.get_dummy_inputs()[0].shape == (1, 315)

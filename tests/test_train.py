@@ -120,7 +120,7 @@ def test_exported_onnx_matches_the_actor(tmp_path, variant):
     sizes = [d for _, d in info["input_layout"]]
     x = torch.randn(5, sum(sizes))
     with torch.no_grad():
-        expected = actor.as_onnx(verbose=False)(x).numpy()
+        expected = actor.as_onnx()(x).numpy()
     session = ort.InferenceSession(onnx_path)
     got = session.run(None, {session.get_inputs()[0].name: x.numpy()})[0]
     np.testing.assert_allclose(got, expected, atol=1e-5, rtol=1e-5)
