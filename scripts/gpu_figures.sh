@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The GPU figures NOTES.md reports, in two parts that each fit one 10-minute device call.
 # Usage on a CUDA machine: bash scripts/gpu_figures.sh OUT_DIR [1|2|all]
-#   part 1: env throughput vs raw physics, GIM update, Table IV learning times, leg-collision cost
-#   part 2: per-kernel profile, graph-capture tests
+#   part 1: env throughput vs raw physics, GIM update, Table IV learning times, per-kernel profile
+#   part 2: leg-collision cost, graph-capture tests
 set -u
 out=${1:-gpu_figures}
 part=${2:-all}
@@ -15,9 +15,9 @@ if [ "$part" = 1 ] || [ "$part" = all ]; then
   run bench_env 200 python -m gimwarp.bench --device cuda --num-envs 4096 8192 16384 --steps 200 --no-startup --json-out "$out/bench_env.json"
   run bench_gim 80 python -m kernels.bench_gim --device cuda --physics-mjcf assets/go2/go2.xml
   run bench_learning 180 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --json-out "$out/bench_learning.json"
-  run bench_nolegs 60 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 200 --no-startup --no-leg-collisions --json-out "$out/bench_nolegs.json"
+  run profile 90 python -m gimwarp.profile --device cuda --num-envs 4096 --steps 20 --json-out "$out/profile.json"
 fi
 if [ "$part" = 2 ] || [ "$part" = all ]; then
-  run profile 90 python -m gimwarp.profile --device cuda --num-envs 4096 --steps 20 --json-out "$out/profile.json"
+  run bench_nolegs 60 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 200 --no-startup --no-leg-collisions --json-out "$out/bench_nolegs.json"
   run gpu_tests 150 python -m pytest -q -x -p no:cacheprovider gpu_tests
 fi
