@@ -352,7 +352,7 @@ def evaluate(
 ) -> dict:
     """Table I for each checkpoint: {"settings": ..., "results": [one dict per cell]}."""
     from gimwarp.env import Go2Env
-    from gimwarp.export import load_actor
+    from gimwarp.export import load_policy
 
     trials = trials or num_envs
     for name in terrains:
@@ -366,7 +366,7 @@ def evaluate(
     if num_envs < 1 or trials < 1 or steps < 1:
         raise ValueError("num_envs, trials and steps must be >= 1")
     repeats = math.ceil(trials / num_envs)
-    loaded = [load_actor(p) for p in checkpoints]
+    loaded = [(*load_policy(p), None) for p in checkpoints]
     variants = [cfg.variant for _, cfg, _ in loaded]
     labels = _labels(list(checkpoints), variants)
     results, terrain_record = [], {}
@@ -530,7 +530,8 @@ def write_report(report: dict, out_dir: str) -> list[str]:
 @dataclass
 class EvaluateArgs:
     checkpoint: list[str]
-    """One or more model_<it>.pt written by train.py (each evaluated with its saved config/variant)."""
+    """One or more model_<it>.pt written by train.py or exported policy.onnx files (gim.json beside
+    each), each evaluated with its saved config/variant."""
     device: str = "cuda"
     """Warp / torch device: "cuda", "cuda:N" or "cpu"."""
     num_envs: int = 4096

@@ -8,7 +8,9 @@ deterministic). The estimator runs inside it. The GIM update is NOT inside: eta_
 the robot computes each 50 Hz step from o_t with the matrices in gim.json (window form
 eta_T = sum_i W[:, i] * o_{t-i} per channel, or the recursion eta = A eta + B o_t without window),
 exactly as kernels/gim.py does in training. gim.json also records the observation scales, default
-joint angles, action scale, PD gains and joint order the policy was trained with.
+joint angles, action scale, PD gains and joint order the policy was trained with, and the whole
+resolved training config, so that `python -m gimwarp.play --checkpoint DIR/policy.onnx` (and
+`gimwarp.evaluate`) run the exported file itself (onnxruntime, CPU) in its training env.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from rsl_rl.utils.utils import resolve_class
 from tensordict import TensorDict
 
 from assets import go2
-from gimwarp.config_io import atomic_write_text, from_dict
+from gimwarp.config_io import atomic_write_text, from_dict, to_dict
 from gimwarp.train_config import TrainConfig, rsl_rl_config
 from kernels.gim import gim_matrices, window_weights
 from kernels.observations import NUM_ACTOR_OBS, NUM_CRITIC_OBS, NUM_ESTIMATOR_TARGET
@@ -56,6 +58,53 @@ def load_actor(checkpoint: str):
     actor.load_state_dict(loaded["actor_state_dict"])
     actor.eval()
     return actor, cfg, rcfg
+
+
+class OnnxPolicy:
+    """An exported policy.onnx run by onnxruntime, called like the actor: TensorDict of observation
+    groups -> (B, 12) actions (torch, on the observations' device). The groups are concatenated in
+    gim.json's `input_layout` order, as the exported graph expects."""
+
+    def __init__(self, onnx_path: str, info: dict):
+        try:
+            import onnxruntime as ort
+        except ImportError as err:
+            raise RuntimeError(f"{onnx_path!r}: running an ONNX policy needs onnxruntime") from err
+        self.session = ort.InferenceSession(onnx_path, providers=["CPUExecutionProvider"])
+        self.groups = [name for name, _ in info["input_layout"]]
+        self.input_name = self.session.get_inputs()[0].name
+
+    def to(self, device) -> OnnxPolicy:
+        return self  # onnxruntime's CPU provider; the observations are copied to the host per call
+
+    def eval(self) -> OnnxPolicy:
+        return self
+
+    def __call__(self, obs: TensorDict) -> torch.Tensor:
+        x = torch.cat([obs[g] for g in self.groups], dim=-1)
+        out = self.session.run(None, {self.input_name: x.detach().cpu().numpy().astype("float32")})[0]
+        return torch.from_numpy(out).to(x.device)
+
+
+def load_policy(path: str):
+    """(policy callable on observation TensorDicts, TrainConfig) from a train.py checkpoint (.pt) or an
+    exported policy.onnx with its gim.json beside it (which carries the resolved training config)."""
+    if not os.path.isfile(path):
+        raise ValueError(
+            f"--checkpoint {path!r} is invalid: allowed an existing model_<it>.pt or policy.onnx"
+        )
+    if not path.endswith(".onnx"):
+        actor, cfg, _ = load_actor(path)
+        return actor, cfg
+    info_path = os.path.join(os.path.dirname(os.path.abspath(path)), "gim.json")
+    if not os.path.isfile(info_path):
+        raise ValueError(f"--checkpoint {path!r}: an ONNX policy needs its gim.json beside it ({info_path})")
+    with open(info_path) as f:
+        info = json.load(f)
+    if "train_config" not in info:
+        raise ValueError(f"{info_path}: no train_config (exported before it was recorded); re-export")
+    cfg = from_dict(TrainConfig, info["train_config"])
+    return OnnxPolicy(path, info), cfg
 
 
 def deployment_info(cfg: TrainConfig, rcfg: dict) -> dict:
@@ -96,6 +145,9 @@ def deployment_info(cfg: TrainConfig, rcfg: dict) -> dict:
     }
     if o.gim_window is not None:
         info["gim"]["W"] = window_weights(A, B, o.gim_window).tolist()
+    # Everything else the policy was trained with (terrain, commands, rewards, randomisation): what
+    # `gimwarp.play` / `gimwarp.evaluate` need to run the ONNX policy in its training env.
+    info["train_config"] = to_dict(cfg)
     return info
 
 

@@ -60,7 +60,7 @@ _chosen_backend: str | None = None
 @dataclasses.dataclass
 class PlayConfig:
     checkpoint: str
-    """A model_<it>.pt written by train.py."""
+    """A model_<it>.pt written by train.py, or an exported policy.onnx (gim.json beside it)."""
     video: str | None = None
     """Write the rendered rollout here: .mp4 (imageio or ffmpeg) or .gif (PIL)."""
     num_envs: int = 4
@@ -386,9 +386,9 @@ def play(cfg: PlayConfig) -> dict:
 
     from gimwarp.config import replace
     from gimwarp.env import Go2Env
-    from gimwarp.export import load_actor
+    from gimwarp.export import load_policy
 
-    actor, tcfg, _ = load_actor(cfg.checkpoint)
+    actor, tcfg = load_policy(cfg.checkpoint)
     env_cfg = replace(
         tcfg.env, num_envs=cfg.num_envs, eval_mode=cfg.eval_mode, **{"init.random_episode_start": False}
     )

@@ -167,3 +167,23 @@ def test_bad_play_flags_fail_before_any_work(tmp_path):
         play_mod.play(play_mod.PlayConfig(checkpoint="none.pt", video=str(tmp_path / "x.avi")))
     with pytest.raises(ValueError, match="--plot-env"):
         play_mod.play(play_mod.PlayConfig(checkpoint="none.pt", num_envs=2, plot_env=2))
+
+
+def test_the_exported_onnx_policy_plays_like_its_checkpoint(tmp_path, checkpoint, device):
+    # play --checkpoint policy.onnx runs the exported file (onnxruntime) in the checkpoint's training
+    # env (config from gim.json): same robots, same commands, same actions up to float rounding.
+    from gimwarp.export import OnnxPolicy, export_checkpoint, load_policy
+
+    onnx_path, _, _ = export_checkpoint(checkpoint, str(tmp_path / "exported"))
+    policy, cfg = load_policy(onnx_path)
+    _, cfg_pt = load_policy(checkpoint)
+    assert isinstance(policy, OnnxPolicy) and cfg == cfg_pt
+    runs = [
+        play_mod.play(play_mod.PlayConfig(checkpoint=p, num_envs=2, steps=5, device=device))
+        for p in (checkpoint, onnx_path)
+    ]
+    assert runs[1]["mean_abs_vx_error"] == pytest.approx(runs[0]["mean_abs_vx_error"], abs=1e-4)
+    lonely = tmp_path / "lonely.onnx"
+    lonely.write_bytes((tmp_path / "exported" / "policy.onnx").read_bytes())
+    with pytest.raises(ValueError, match=r"gim\.json"):
+        load_policy(str(lonely))
