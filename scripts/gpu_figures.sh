@@ -12,7 +12,7 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | 
 (git rev-parse HEAD 2>/dev/null || echo "${GIMWARP_COMMIT:-unknown}") | tee "$out/commit.txt"
 run() { local name=$1 limit=$2; shift 2; echo "== $name: $*"; timeout "$limit" "$@" 2>&1 | grep -v '^Module' > "$out/$name.log"; tail -n 16 "$out/$name.log"; }
 if [ "$part" = 1 ] || [ "$part" = all ]; then
-  run bench_env 200 python -m gimwarp.bench --device cuda --num-envs 4096 8192 16384 --steps 200 --no-startup --json-out "$out/bench_env.json"
+  run bench_env 200 python -m gimwarp.bench --device cuda --num-envs 4096 8192 16384 --steps 150 --no-startup --json-out "$out/bench_env.json"
   run bench_gim 80 python -m kernels.bench_gim --device cuda --physics-mjcf assets/go2/go2.xml
   run bench_learning 180 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --json-out "$out/bench_learning.json"
   run profile 90 python -m gimwarp.profile --device cuda --num-envs 4096 --steps 20 --json-out "$out/profile.json"
