@@ -49,6 +49,8 @@ class BenchConfig:
     """"grid" (the curriculum grid) or "flat"."""
     leg_collisions: bool = True
     """Keep the thigh/calf collision geoms (the collision penalty's input); off measures their cost."""
+    resolution: float | None = None
+    """Heightfield sample spacing of the grid in m; None: the config's (0.05). Measures its cost."""
     startup: bool = True
     """Also measure start-up with a cold and a warm kernel cache, in fresh processes."""
     startup_num_envs: int = 4096
@@ -84,11 +86,16 @@ def _graph_or_call(fn, device: wp.Device):
     return lambda: wp.capture_launch(graph)
 
 
-def env_config(num_envs: int, terrain: str, leg_collisions: bool = True) -> EnvConfig:
+def env_config(
+    num_envs: int, terrain: str, leg_collisions: bool = True, resolution: float | None = None
+) -> EnvConfig:
     cfg = EnvConfig(num_envs=num_envs)
+    grid = cfg.terrain.grid
+    if resolution is not None:
+        grid = dataclasses.replace(grid, resolution=resolution)
     return dataclasses.replace(
         cfg,
-        terrain=dataclasses.replace(cfg.terrain, kind=terrain),
+        terrain=dataclasses.replace(cfg.terrain, kind=terrain, grid=grid),
         sim=dataclasses.replace(cfg.sim, leg_collisions=leg_collisions),
     )
 
@@ -114,11 +121,17 @@ class StageTimer:
 
 
 def measure(
-    num_envs: int, steps: int, warmup: int, terrain: str, device: str | None, legs: bool = True
+    num_envs: int,
+    steps: int,
+    warmup: int,
+    terrain: str,
+    device: str | None,
+    legs: bool = True,
+    resolution: float | None = None,
 ) -> dict:
     """One row of the table."""
     t0 = time.perf_counter()
-    env = Go2Env(env_config(num_envs, terrain, legs), device=device)
+    env = Go2Env(env_config(num_envs, terrain, legs, resolution), device=device)
     build = time.perf_counter() - t0
     dev = env.wp_device
     t1 = time.perf_counter()
@@ -216,11 +229,12 @@ def main(cfg: BenchConfig) -> list[dict]:
     device = wp.get_device(cfg.device)
     print(
         f"gimwarp.bench  device {device} ({device.name})  warp {wp.__version__}  "
-        f"mujoco_warp {mjw.__version__}  torch {torch.__version__}  terrain {cfg.terrain}  steps {cfg.steps}"
+        f"mujoco_warp {mjw.__version__}  torch {torch.__version__}  terrain {cfg.terrain}  "
+        f"steps {cfg.steps}  leg collisions {cfg.leg_collisions}  resolution {cfg.resolution or 'default'}"
     )
     rows = []
     for n in cfg.num_envs:
-        row = measure(n, cfg.steps, cfg.warmup, cfg.terrain, str(device), cfg.leg_collisions)
+        row = measure(n, cfg.steps, cfg.warmup, cfg.terrain, str(device), cfg.leg_collisions, cfg.resolution)
         rows.append(row)
         print(
             f"num_envs {n:>6}  env {row['env_steps_per_s']:>12,.0f} steps/s   raw physics "

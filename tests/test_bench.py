@@ -1,0 +1,70 @@
+"""The benchmark scripts run end to end on Warp's CPU device and report well-formed figures (the
+figures themselves are GPU measurements in NOTES.md; nothing here is timed against a threshold)."""
+
+import json
+import math
+import sys
+
+import pytest
+
+
+def _positive(x) -> bool:
+    return isinstance(x, float) and math.isfinite(x) and x > 0
+
+
+def test_env_bench_reports_every_column(tmp_path):
+    from gimwarp import bench
+
+    out = tmp_path / "bench.json"
+    cfg = bench.BenchConfig(
+        device="cpu", num_envs=(8,), steps=3, warmup=2, startup=False, resolution=0.1, json_out=str(out)
+    )
+    (row,) = bench.main(cfg)
+    for key in ("env_steps_per_s", "raw_env_steps_per_s", "ms_env_step", "ms_raw_physics", "ms_physics"):
+        assert _positive(row[key]), key
+    assert row["ms_kernels"] >= 0.0 and row["ms_torch"] >= 0.0
+    assert row["raw_physics_steps_per_s"] == pytest.approx(4 * row["raw_env_steps_per_s"])  # decimation 4
+    assert row["share_of_raw"] == pytest.approx(row["env_steps_per_s"] / row["raw_env_steps_per_s"])
+    assert 0.0 < row["contacts_per_env"] <= 24.0  # robots on the ground, within sim.nconmax
+    assert json.loads(out.read_text())["rows"][0]["num_envs"] == 8
+
+
+def test_env_bench_config_builds_the_requested_scene():
+    from gimwarp import bench
+
+    cfg = bench.env_config(16, "grid", leg_collisions=False, resolution=0.1)
+    assert cfg.num_envs == 16 and cfg.terrain.grid.resolution == 0.1 and not cfg.sim.leg_collisions
+
+
+def test_learning_bench_times_each_variant(tmp_path):
+    from gimwarp import bench_learning
+
+    out = tmp_path / "learning.json"
+    cfg = bench_learning.BenchLearningConfig(
+        device="cpu",
+        num_envs=8,
+        num_steps_per_env=4,
+        iterations=1,
+        variants=("gimloco", "ppo"),
+        json_out=str(out),
+    )
+    rows = bench_learning.main(cfg)
+    assert [r["variant"] for r in rows] == ["gimloco", "ppo"]
+    for r in rows:
+        assert _positive(r["collection_s"]) and _positive(r["learning_s"])
+        assert r["env_steps_per_s_total"] == pytest.approx(8 * 4 / (r["collection_s"] + r["learning_s"]))
+    assert len(json.loads(out.read_text())["rows"]) == 2
+
+
+def test_gim_bench_prints_its_table(monkeypatch, capsys):
+    from kernels import bench_gim
+
+    argv = ["bench_gim", "--device", "cpu", "--num-envs", "8", "--graph-steps", "2", "--minibatch", "32"]
+    argv += ["--learn-iters", "1", "--physics-mjcf", "assets/go2/go2.xml"]
+    monkeypatch.setattr(sys, "argv", argv)
+    bench_gim.main()
+    text = capsys.readouterr().out
+    (row,) = [line for line in text.splitlines() if line.strip().startswith("8 |")]
+    cells = [float(c.strip().rstrip("%")) for c in row.split("|")]
+    assert len(cells) == 7 and all(c > 0 for c in cells[1:])
+    assert "TCN / GIM-MLP" in text
