@@ -14,7 +14,7 @@ Per learning minibatch (PPO: 4096 envs * 24 steps / 4 minibatches by default), f
 Figures on this CPU are for checking the script; the GPU figures are to be taken on an H100.
 """
 
-import argparse
+import dataclasses
 import itertools
 import platform
 import time
@@ -134,25 +134,31 @@ def bench_learning(model: torch.nn.Module, x: torch.Tensor, device: wp.Device, i
     return _time(step, device, iters)
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument(
-        "--device", choices=["cpu", "cuda"], default="cuda" if torch.cuda.is_available() else "cpu"
-    )
-    p.add_argument("--num-envs", type=int, nargs="+", default=[4096, 16384, 65536])
-    p.add_argument("--graph-steps", type=int, default=100, help="updates per captured graph / timed loop")
-    p.add_argument("--minibatch", type=int, default=4096 * 24 // 4)
-    p.add_argument("--tcn-history", type=int, default=50)
-    p.add_argument("--learn-iters", type=int, default=20)
-    p.add_argument("--dim", type=int, default=10)
-    p.add_argument("--window", type=int, default=6)
-    p.add_argument(
-        "--physics-mjcf",
-        default=None,
-        help="also time raw mujoco_warp.step of this MJCF (e.g. assets/go2/go2.xml) per num_envs",
-    )
-    args = p.parse_args()
+@dataclasses.dataclass
+class BenchGIMConfig:
+    device: str = "cuda" if torch.cuda.is_available() else "cpu"
+    """"cpu" or "cuda"."""
+    num_envs: tuple[int, ...] = (4096, 16384, 65536)
+    """Env counts to measure."""
+    graph_steps: int = 100
+    """Updates per captured graph / timed loop."""
+    minibatch: int = 4096 * 24 // 4
+    """Samples per learning minibatch (PPO: 4096 envs x 24 steps / 4 minibatches)."""
+    tcn_history: int = 50
+    """Steps of history the TCN encodes."""
+    learn_iters: int = 20
+    """Timed forward + backward passes per encoder."""
+    dim: int = 10
+    """GIM state dimension per channel."""
+    window: int = 6
+    """GIM window T."""
+    physics_mjcf: str | None = None
+    """Also time raw mujoco_warp.step of this MJCF (e.g. assets/go2/go2.xml) per num_envs."""
 
+
+def main(args: BenchGIMConfig) -> None:
+    if args.device not in ("cpu", "cuda"):
+        raise ValueError(f"--device {args.device!r} is invalid: allowed cpu, cuda")
     wp.config.quiet = True
     wp.init()
     device = wp.get_device("cuda:0" if args.device == "cuda" else "cpu")
@@ -209,4 +215,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import tyro
+
+    main(tyro.cli(BenchGIMConfig))

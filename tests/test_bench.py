@@ -3,7 +3,6 @@ figures themselves are GPU measurements in NOTES.md; nothing here is timed again
 
 import json
 import math
-import sys
 
 import pytest
 
@@ -56,13 +55,14 @@ def test_learning_bench_times_each_variant(tmp_path):
     assert len(json.loads(out.read_text())["rows"]) == 2
 
 
-def test_gim_bench_prints_its_table(monkeypatch, capsys):
+def test_gim_bench_prints_its_table(capsys):
+    import tyro
+
     from kernels import bench_gim
 
-    argv = ["bench_gim", "--device", "cpu", "--num-envs", "8", "--graph-steps", "2", "--minibatch", "32"]
+    argv = ["--device", "cpu", "--num-envs", "8", "--graph-steps", "2", "--minibatch", "32"]
     argv += ["--learn-iters", "1", "--physics-mjcf", "assets/go2/go2.xml"]
-    monkeypatch.setattr(sys, "argv", argv)
-    bench_gim.main()
+    bench_gim.main(tyro.cli(bench_gim.BenchGIMConfig, args=argv))
     text = capsys.readouterr().out
     (row,) = [line for line in text.splitlines() if line.strip().startswith("8 |")]
     cells = [float(c.strip().rstrip("%")) for c in row.split("|")]
