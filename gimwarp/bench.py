@@ -51,6 +51,10 @@ class BenchConfig:
     """Keep the thigh/calf collision geoms (the collision penalty's input); off measures their cost."""
     resolution: float | None = None
     """Heightfield sample spacing of the grid in m; None: the config's (0.05). Measures its cost."""
+    nconmax: int | None = None
+    """Contact slots per world (pooled over worlds); None: the config's. Measures the capacity's cost."""
+    njmax: int | None = None
+    """Constraint rows per world; None: the config's."""
     startup: bool = True
     """Also measure start-up with a cold and a warm kernel cache, in fresh processes."""
     startup_num_envs: int = 4096
@@ -87,16 +91,24 @@ def _graph_or_call(fn, device: wp.Device):
 
 
 def env_config(
-    num_envs: int, terrain: str, leg_collisions: bool = True, resolution: float | None = None
+    num_envs: int,
+    terrain: str,
+    leg_collisions: bool = True,
+    resolution: float | None = None,
+    nconmax: int | None = None,
+    njmax: int | None = None,
 ) -> EnvConfig:
     cfg = EnvConfig(num_envs=num_envs)
     grid = cfg.terrain.grid
     if resolution is not None:
         grid = dataclasses.replace(grid, resolution=resolution)
+    sim = dataclasses.replace(cfg.sim, leg_collisions=leg_collisions)
+    if nconmax is not None:
+        sim = dataclasses.replace(sim, nconmax=nconmax)
+    if njmax is not None:
+        sim = dataclasses.replace(sim, njmax=njmax)
     return dataclasses.replace(
-        cfg,
-        terrain=dataclasses.replace(cfg.terrain, kind=terrain, grid=grid),
-        sim=dataclasses.replace(cfg.sim, leg_collisions=leg_collisions),
+        cfg, terrain=dataclasses.replace(cfg.terrain, kind=terrain, grid=grid), sim=sim
     )
 
 
@@ -128,10 +140,12 @@ def measure(
     device: str | None,
     legs: bool = True,
     resolution: float | None = None,
+    nconmax: int | None = None,
+    njmax: int | None = None,
 ) -> dict:
     """One row of the table."""
     t0 = time.perf_counter()
-    env = Go2Env(env_config(num_envs, terrain, legs, resolution), device=device)
+    env = Go2Env(env_config(num_envs, terrain, legs, resolution, nconmax, njmax), device=device)
     build = time.perf_counter() - t0
     dev = env.wp_device
     t1 = time.perf_counter()
@@ -205,6 +219,10 @@ def measure(
         "s_build": build,
         "s_first_step": first_step,
         "contacts_per_env": float(env.d.nacon.numpy()[0]) / num_envs,
+        "constraint_rows_per_env": float(env.d.nefc.numpy().mean()),
+        "max_constraint_rows": int(env.d.nefc.numpy().max()),
+        "nconmax": env.cfg.sim.nconmax,
+        "njmax": env.cfg.sim.njmax,
     }
 
 
@@ -230,11 +248,22 @@ def main(cfg: BenchConfig) -> list[dict]:
     print(
         f"gimwarp.bench  device {device} ({device.name})  warp {wp.__version__}  "
         f"mujoco_warp {mjw.__version__}  torch {torch.__version__}  terrain {cfg.terrain}  "
-        f"steps {cfg.steps}  leg collisions {cfg.leg_collisions}  resolution {cfg.resolution or 'default'}"
+        f"steps {cfg.steps}  leg collisions {cfg.leg_collisions}  resolution {cfg.resolution or 'default'}  "
+        f"nconmax {cfg.nconmax or 'default'}  njmax {cfg.njmax or 'default'}"
     )
     rows = []
     for n in cfg.num_envs:
-        row = measure(n, cfg.steps, cfg.warmup, cfg.terrain, str(device), cfg.leg_collisions, cfg.resolution)
+        row = measure(
+            n,
+            cfg.steps,
+            cfg.warmup,
+            cfg.terrain,
+            str(device),
+            cfg.leg_collisions,
+            cfg.resolution,
+            cfg.nconmax,
+            cfg.njmax,
+        )
         rows.append(row)
         print(
             f"num_envs {n:>6}  env {row['env_steps_per_s']:>12,.0f} steps/s   raw physics "
@@ -244,7 +273,9 @@ def main(cfg: BenchConfig) -> list[dict]:
             f"project kernels {row['ms_kernels']:.3f} (in place) + torch {row['ms_torch']:.3f} (alone); "
             f"raw mujoco_warp.step x decimation {row['ms_raw_physics']:.3f}\n"
             f"{'':16}build {row['s_build']:.1f} s (terrain {row['s_terrain']:.1f} s), "
-            f"first step {row['s_first_step']:.1f} s, contacts per env {row['contacts_per_env']:.1f}",
+            f"first step {row['s_first_step']:.1f} s, contacts per env {row['contacts_per_env']:.1f} "
+            f"(nconmax {row['nconmax']}), constraint rows per env {row['constraint_rows_per_env']:.1f}, "
+            f"max {row['max_constraint_rows']} (njmax {row['njmax']})",
             flush=True,
         )
     result = {"device": device.name, "rows": rows}

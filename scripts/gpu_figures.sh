@@ -2,7 +2,7 @@
 # The GPU figures NOTES.md reports, in two parts that each fit one 10-minute device call.
 # Usage on a CUDA machine: bash scripts/gpu_figures.sh OUT_DIR [1|2|all]
 #   part 1: env throughput vs raw physics, GIM update, Table IV learning times, per-kernel profile
-#   part 2: leg-collision and heightfield-resolution cost, graph-capture tests
+#   part 2: cost of leg collisions, heightfield resolution and MuJoCo Warp's capacities; graph-capture tests
 set -u
 out=${1:-gpu_figures}
 part=${2:-all}
@@ -20,5 +20,6 @@ fi
 if [ "$part" = 2 ] || [ "$part" = all ]; then
   run bench_nolegs 60 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 200 --no-startup --no-leg-collisions --json-out "$out/bench_nolegs.json"
   run bench_res01 60 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 200 --no-startup --resolution 0.1 --json-out "$out/bench_res01.json"
+  run bench_capacity 60 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 200 --no-startup --nconmax 12 --njmax 64 --json-out "$out/bench_capacity.json"
   run gpu_tests 150 python -m pytest -q -x -p no:cacheprovider gpu_tests
 fi

@@ -16,7 +16,14 @@ def test_env_bench_reports_every_column(tmp_path):
 
     out = tmp_path / "bench.json"
     cfg = bench.BenchConfig(
-        device="cpu", num_envs=(8,), steps=3, warmup=2, startup=False, resolution=0.1, json_out=str(out)
+        device="cpu",
+        num_envs=(8,),
+        steps=3,
+        warmup=2,
+        startup=False,
+        resolution=0.1,
+        njmax=80,
+        json_out=str(out),
     )
     (row,) = bench.main(cfg)
     for key in ("env_steps_per_s", "raw_env_steps_per_s", "ms_env_step", "ms_raw_physics", "ms_physics"):
@@ -25,14 +32,16 @@ def test_env_bench_reports_every_column(tmp_path):
     assert row["raw_physics_steps_per_s"] == pytest.approx(4 * row["raw_env_steps_per_s"])  # decimation 4
     assert row["share_of_raw"] == pytest.approx(row["env_steps_per_s"] / row["raw_env_steps_per_s"])
     assert 0.0 < row["contacts_per_env"] <= 24.0  # robots on the ground, within sim.nconmax
+    assert row["njmax"] == 80 and 0 < row["max_constraint_rows"] <= 80
     assert json.loads(out.read_text())["rows"][0]["num_envs"] == 8
 
 
 def test_env_bench_config_builds_the_requested_scene():
     from gimwarp import bench
 
-    cfg = bench.env_config(16, "grid", leg_collisions=False, resolution=0.1)
+    cfg = bench.env_config(16, "grid", leg_collisions=False, resolution=0.1, nconmax=12, njmax=64)
     assert cfg.num_envs == 16 and cfg.terrain.grid.resolution == 0.1 and not cfg.sim.leg_collisions
+    assert (cfg.sim.nconmax, cfg.sim.njmax) == (12, 64)
 
 
 def test_learning_bench_times_each_variant(tmp_path):
