@@ -5,14 +5,18 @@
 # a checkpoint is given), with small checkpoints (no env state: they must travel back, 16 MiB per
 # file), then copies the last checkpoint, the
 # exported policy, the resolved config, run_info.json and the TensorBoard events into OUT_DIR.
+# Extra train.py flags may come in $TRAIN_ARGS (e.g. TRAIN_ARGS="--num-steps-per-env 100"); a
+# RUN_SUFFIX keeps such runs apart (logs/VARIANT/VARIANT_TERRAIN_sSEED$RUN_SUFFIX).
 set -euo pipefail
 variant=$1 terrain=$2 iters=$3 minutes=$4 out=$5 resume=${6:-} seed=${7:-1}
 mkdir -p "$out"
 args=(--variant "$variant" --terrain "$terrain" --max-iterations "$iters" --max-minutes "$minutes" --seed "$seed" --device cuda
-      --no-checkpoint-env-state --save-interval 25 --log-dir logs --run-name "${variant}_${terrain}_s${seed}")
+      --no-checkpoint-env-state --save-interval 25 --log-dir logs --run-name "${variant}_${terrain}_s${seed}${RUN_SUFFIX:-}")
+# shellcheck disable=SC2206
+[ -n "${TRAIN_ARGS:-}" ] && args+=(${TRAIN_ARGS})
 [ -n "$resume" ] && args+=(--resume "$resume")
 PYTHONUNBUFFERED=1 python train.py "${args[@]}" 2>&1 | grep -v '^Module' > "$out/train.log" || true
-run="logs/$variant/${variant}_${terrain}_s${seed}"
+run="logs/$variant/${variant}_${terrain}_s${seed}${RUN_SUFFIX:-}"
 last=$(ls -t "$run"/model_*.pt | head -n 1)
 cp "$last" "$run"/config.yaml "$run"/run_info.json "$out"/
 for f in policy.onnx gim.json; do [ -f "$run/$f" ] && cp "$run/$f" "$out/"; done
