@@ -149,10 +149,15 @@ class GIMRunner(OnPolicyRunner):
         self.logger.save_model(path, self.current_learning_iteration)
 
     def load(self, path: str, load_cfg: dict | None = None, strict: bool = True, map_location=None) -> dict:
-        loaded = torch.load(path, weights_only=False, map_location=map_location)
+        # Onto this rank's device (a checkpoint saved from cuda:0 must not land on cuda:0 for rank 1).
+        loaded = torch.load(path, weights_only=False, map_location=map_location or self.device)
         if self.alg.load(loaded, load_cfg, strict):
             # The checkpoint's iteration is complete: continue with the next one.
             self.current_learning_iteration = loaded["iter"] + 1
+        if self.is_distributed and self.gpu_global_rank > 0:
+            # The env state and RNG in a checkpoint are rank 0's: another rank taking them would
+            # duplicate rank 0's robots and action noise. Its envs start afresh from its own seed.
+            return loaded.get("infos")
         if "env_state" in loaded:
             self.env.load_state_dict(loaded["env_state"])
         if "rng" in loaded:

@@ -1,5 +1,7 @@
-"""Run by tests/test_distributed.py under torchrun: a tiny distributed training on the CPU (gloo);
-every rank writes its final actor parameters to OUT_DIR/actor_rank<r>.pt."""
+"""Run by tests/test_distributed.py under torchrun: a tiny distributed training on the CPU (gloo),
+resumed from RESUME when given; every rank writes its final actor parameters and
+its envs' observations after set-up and at the end to OUT_DIR/actor_rank<r>.pt, obs_start<r>.pt
+and obs_end<r>.pt."""
 
 import os
 import sys
@@ -12,7 +14,7 @@ import train
 from tests.test_train import SMALL_GRID
 
 
-def main(out_dir: str) -> None:
+def main(out_dir: str, resume: str | None) -> None:
     original = train.build_config
 
     def build(args, on_gpu):
@@ -26,19 +28,22 @@ def main(out_dir: str) -> None:
     args = train.TrainArgs(
         variant="gimloco",
         num_envs=6,
-        max_iterations=2,
         num_steps_per_env=4,
         device="cpu",
         log_dir=out_dir,
         run_name="dist",
         export=False,
         distributed=True,
+        resume=resume,
+        max_iterations=1 if resume else 2,
     )
     runner, cfg, rank = train.setup(args)
+    torch.save(runner.env.get_observations()["policy"].clone(), os.path.join(out_dir, f"obs_start{rank}.pt"))
     runner.learn(num_learning_iterations=cfg.max_iterations)
     torch.save(runner.alg.get_policy().state_dict(), os.path.join(out_dir, f"actor_rank{rank}.pt"))
+    torch.save(runner.env.get_observations()["policy"].clone(), os.path.join(out_dir, f"obs_end{rank}.pt"))
     torch.distributed.barrier()
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main(sys.argv[1], sys.argv[2] if len(sys.argv) > 2 else None)
