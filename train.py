@@ -22,7 +22,7 @@ import tyro
 import warp as wp
 
 from gimwarp.config import replace, validate
-from gimwarp.config_io import atomic_write_text, from_dict, save_yaml, to_dict
+from gimwarp.config_io import apply_overrides, atomic_write_text, from_dict, save_yaml, to_dict
 from gimwarp.train_config import VARIANTS, TrainConfig, apply_variant, rsl_rl_config
 
 
@@ -55,6 +55,10 @@ class TrainArgs:
     checkpoint_env_state: bool = True
     """Store the env's device state in checkpoints, so a resume continues exactly (bit for bit on
     CPU); --no-checkpoint-env-state keeps checkpoints small (a few MB) and restarts the envs."""
+    overrides: tuple[str, ...] = ()
+    """Config fields to change, KEY=VALUE with dotted TrainConfig paths and YAML values, e.g.
+    `--overrides env.rewards.only_positive_rewards=false env.sim.njmax=96` (on a resume they apply
+    to the checkpoint's config)."""
     max_minutes: float | None = None
     """Stop after the first iteration that ends past this many minutes of training (start-up not
     counted), save and export as at the end of a run; None: run all iterations."""
@@ -95,7 +99,7 @@ def build_config(args: TrainArgs, on_gpu: bool) -> TrainConfig:
         cfg,
         max_iterations=args.max_iterations if args.max_iterations is not None else (2000 if on_gpu else 6),
     )
-    cfg = apply_variant(cfg)
+    cfg = apply_overrides(apply_variant(cfg), args.overrides)
     validate(cfg.env)
     return cfg
 
@@ -156,7 +160,7 @@ def setup(args: TrainArgs):
         cfg = from_dict(TrainConfig, saved)
         if args.max_iterations is not None:
             cfg = dataclasses.replace(cfg, max_iterations=args.max_iterations)
-        cfg = apply_variant(cfg)
+        cfg = apply_overrides(apply_variant(cfg), args.overrides)
         validate(cfg.env)
     else:
         cfg = build_config(args, device.is_cuda)

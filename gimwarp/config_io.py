@@ -63,3 +63,43 @@ def atomic_write_text(path: str, text: str) -> None:
 
 def save_yaml(cfg, path: str) -> None:
     atomic_write_text(path, yaml.safe_dump(to_dict(cfg), sort_keys=False))
+
+
+def apply_overrides(cfg, items, flag: str = "--overrides"):
+    """cfg with KEY=VALUE changes: dotted field paths, YAML values ("false", "96", "[1, 2]", "null").
+
+    A value must have the type of the field's current value (an int may stand for a float; a field
+    that is None takes any value); unknown fields and malformed items are errors naming them."""
+    data = to_dict(cfg)
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"{flag} {item!r} is invalid: allowed KEY=VALUE, e.g. env.sim.njmax=96")
+        node, parts = data, key.split(".")
+        for i, part in enumerate(parts):
+            if not isinstance(node, dict) or part not in node:
+                where = ".".join(parts[:i]) or type(cfg).__name__
+                allowed = sorted(node) if isinstance(node, dict) else "none (not a config section)"
+                raise ValueError(f"{flag} {item!r}: no field {part!r} in {where}; allowed {allowed}")
+            if i < len(parts) - 1:
+                node = node[part]
+        old, new = node[parts[-1]], yaml.safe_load(text)
+        if isinstance(old, dict):
+            raise ValueError(f"{flag} {item!r}: {key} is a config section; set one of its fields")
+        ok = (
+            old is None
+            or (isinstance(old, bool) and isinstance(new, bool))
+            or (
+                isinstance(old, int)
+                and not isinstance(old, bool)
+                and isinstance(new, int)
+                and not isinstance(new, bool)
+            )
+            or (isinstance(old, float) and isinstance(new, int | float) and not isinstance(new, bool))
+            or (isinstance(old, str) and isinstance(new, str))
+            or (isinstance(old, list) and isinstance(new, list))
+        )
+        if not ok:
+            raise ValueError(f"{flag} {item!r}: {key} is {type(old).__name__} (now {old!r}); got {new!r}")
+        node[parts[-1]] = float(new) if isinstance(old, float) else new
+    return from_dict(type(cfg), data)

@@ -79,6 +79,16 @@ def test_small_checkpoints_without_env_state_still_resume(tmp_path):
     assert torch.load(resumed, weights_only=False)["iter"] == 1
 
 
+def test_overrides_change_the_saved_config(tmp_path):
+    import yaml
+
+    flags = ("env.rewards.only_positive_rewards=false", "env.sim.njmax=96", "env.control.kp=25")
+    train.main(_args(tmp_path, max_iterations=1, overrides=flags))
+    saved = yaml.safe_load((tmp_path / "gimloco" / "run" / "config.yaml").read_text())
+    assert saved["env"]["rewards"]["only_positive_rewards"] is False
+    assert saved["env"]["sim"]["njmax"] == 96 and saved["env"]["control"]["kp"] == 25.0
+
+
 def test_time_limit_stops_after_the_iteration_that_passes_it(tmp_path):
     # A limit of 1 ms is passed by the first iteration: it alone runs, is saved and exported.
     final = train.main(_args(tmp_path, max_iterations=50, max_minutes=1e-3 / 60, export=True))
@@ -99,6 +109,10 @@ def test_time_limit_stops_after_the_iteration_that_passes_it(tmp_path):
         ({"device": "tpu"}, "--device"),
         ({"resume": "/no/such/model.pt"}, "--resume"),
         ({"max_minutes": 0.0}, "--max-minutes"),
+        ({"overrides": ("env.sim.njmax",)}, "--overrides"),
+        ({"overrides": ("env.sim.nosuch=1",)}, "--overrides"),
+        ({"overrides": ("env.sim.njmax=lots",)}, "--overrides"),
+        ({"overrides": ("env.sim.njmax=8",)}, "sim.njmax"),  # parsed, then rejected by validate
     ],
 )
 def test_bad_flags_fail_before_any_work(tmp_path, kwargs, flag):
