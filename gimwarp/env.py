@@ -223,6 +223,7 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
             self.terminated,
             self.counters,
         )
+        resets.record_capacity_use(d.nefc, d.nacon, self.capacity_peak)
         observations.estimator_target(
             self.obs_scales,
             self.default_qpos,

@@ -116,6 +116,11 @@ class EnvLogMixin:
             log["Robustness/nonfinite_resets"] = counters[0].clone()
             log["Robustness/overflow_resets"] = counters[1].clone()
             log["Robustness/contact_buffer_full"] = counters[2].clone()
+            # Peak use of MuJoCo Warp's capacities over the interval (after each step's last
+            # substep), beside sim.njmax rows per world and sim.nconmax contacts per env (pooled).
+            peak = wp.to_torch(self.capacity_peak).to(torch.float32)
+            log["Capacity/peak_constraint_rows_per_world"] = peak[0].clone()
+            log["Capacity/peak_contacts_per_env"] = peak[1] / self.num_envs
             log["Episode/finished"] = counts[0].clone()
             out = {k: v.clone() for k, v in log.items()}
             if self.cfg.commands.curriculum and not self.cfg.eval_mode and scales[lin] != 0.0:
@@ -125,4 +130,5 @@ class EnvLogMixin:
             self.log_sums.zero_()
             self.log_counts.zero_()
             self.counters.zero_()
+            self.capacity_peak.zero_()
         return out

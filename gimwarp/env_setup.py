@@ -116,6 +116,7 @@ class EnvSetupMixin:
         self.time_out = z(n, dtype=int)
         self.terminated = z(n, dtype=int)
         self.counters = z(3, dtype=int)
+        self.capacity_peak = z(2, dtype=int)
         # curriculum
         sc = self.scene
         rows, cols = sc.tile_origins.shape[:2]

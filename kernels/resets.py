@@ -237,6 +237,32 @@ def check_terminations(
     )
 
 
+@wp.kernel
+def _record_capacity_use(
+    # in
+    nefc: wp.array(dtype=int),
+    nacon: wp.array(dtype=int),
+    # out
+    peak_out: wp.array(dtype=int),
+):
+    worldid = wp.tid()
+    wp.atomic_max(peak_out, 0, nefc[worldid])
+    if worldid == 0:
+        wp.atomic_max(peak_out, 1, nacon[0])
+
+
+def record_capacity_use(nefc: wp.array, nacon: wp.array, peak_out: wp.array):
+    """Keep the peak use of MuJoCo Warp's capacities since peak_out was last zeroed, so that
+    njmax / nconmax can be sized from measured use (the logs show it per iteration).
+
+    Args:
+      nefc: (nworld,) constraint rows of each world (capacity: njmax per world).
+      nacon: (1,) contacts of all worlds (capacity: nconmax x nworld, pooled).
+      peak_out: (2,) int, accumulated: [max rows of one world, max contacts of all worlds].
+    """
+    wp.launch(_record_capacity_use, dim=nefc.shape[0], inputs=[nefc, nacon], outputs=[peak_out])
+
+
 def log_finished_episodes(
     done: wp.array,
     episode_step: wp.array,

@@ -134,6 +134,21 @@ def test_nonfinite_state_resets_only_that_env_and_is_counted(device):
     assert log["Robustness/nonfinite_resets"].item() == 1
 
 
+def test_log_reports_the_peak_capacity_use(device):
+    env = Go2Env(small_cfg(6), device=device)
+    env.episode_log()  # start a fresh interval
+    gen = torch.Generator(device=env.device).manual_seed(0)
+    rows, contacts = 0, 0
+    for _ in range(5):
+        env.step(torch.rand((6, 12), generator=gen, device=env.device) * 2 - 1)
+        rows = max(rows, int(env.d.nefc.numpy().max()))
+        contacts = max(contacts, int(env.d.nacon.numpy()[0]))
+    log = env.episode_log()
+    assert rows > 0 and log["Capacity/peak_constraint_rows_per_world"].item() == rows
+    assert log["Capacity/peak_contacts_per_env"].item() == pytest.approx(contacts / 6)
+    assert env.episode_log()["Capacity/peak_constraint_rows_per_world"].item() == 0  # per interval
+
+
 def test_mujoco_warp_overflow_resets_the_env(device):
     import mujoco_warp as mjw
 

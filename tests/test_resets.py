@@ -13,6 +13,7 @@ from kernels.resets import (
     advance_step,
     check_terminations,
     log_finished_episodes,
+    record_capacity_use,
     reset_robots,
 )
 from terrains.grid import GridConfig, build_grid
@@ -168,6 +169,19 @@ def test_global_overflow_counted_once_and_not_reset(device):
     np.testing.assert_array_equal(b["overflow"], 0)
     np.testing.assert_array_equal(b["counters"], a["counters"] + [0, 0, 1])
     np.testing.assert_array_equal(c["counters"], a["counters"] * 2 + [0, 0, 2])
+
+
+def test_record_capacity_use_keeps_the_peaks(device):
+    rng = np.random.default_rng(5)
+    peaks = np.zeros(2, dtype=np.int32)
+    with wp.ScopedDevice(device):
+        peak = wp.zeros(2, dtype=int)
+        for _ in range(4):
+            nefc = rng.integers(0, 120, size=37).astype(np.int32)
+            nacon = rng.integers(0, 500, size=1).astype(np.int32)
+            record_capacity_use(wp.array(nefc, dtype=int), wp.array(nacon, dtype=int), peak)
+            peaks = np.maximum(peaks, [nefc.max(), nacon[0]])
+            np.testing.assert_array_equal(peak.numpy(), peaks)
 
 
 def test_log_finished_episodes(device):
