@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The GPU figures NOTES.md reports, in two parts that each fit one 10-minute device call.
-# Usage on a CUDA machine: bash scripts/gpu_figures.sh OUT_DIR [1|2|all]
+# Usage on a CUDA machine: bash scripts/gpu_figures.sh OUT_DIR [1|2|all|short]
 #   part 1: env throughput vs raw physics, GIM update, Table IV learning times, per-kernel profile
 #   part 2: cost of leg collisions, heightfield resolution and MuJoCo Warp's capacities; graph-capture tests
 set -u
@@ -16,6 +16,11 @@ if [ "$part" = 1 ] || [ "$part" = all ]; then
   run bench_gim 80 python -m kernels.bench_gim --device cuda --physics-mjcf assets/go2/go2.xml
   run bench_learning 180 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --json-out "$out/bench_learning.json"
   run profile 90 python -m gimwarp.profile --device cuda --num-envs 4096 --steps 20 --json-out "$out/profile.json"
+fi
+if [ "$part" = short ]; then  # part 1 in about 5 minutes, for a session's last minutes of device time
+  run bench_env 150 python -m gimwarp.bench --device cuda --num-envs 4096 8192 16384 --steps 100 --no-startup --json-out "$out/bench_env.json"
+  run bench_gim 50 python -m kernels.bench_gim --device cuda --physics-mjcf assets/go2/go2.xml --num-envs 4096 16384
+  run bench_learning 110 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 1 --variants gimloco himloco himloco_tcn ppo --json-out "$out/bench_learning.json"
 fi
 if [ "$part" = 2 ] || [ "$part" = all ]; then
   run bench_nolegs 60 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 200 --no-startup --no-leg-collisions --json-out "$out/bench_nolegs.json"
