@@ -334,3 +334,17 @@ def test_tables_read_the_tags_rsl_rl_writes(tmp_path, monkeypatch):
         assert len(steps) == 2 and np.isfinite(values).all(), tag
     row = tables.summarise([run])["runs"][0]
     assert math.isfinite(row["NLTS"]) and math.isfinite(row["learning_time"])
+
+
+def test_an_exported_onnx_policy_evaluates_like_its_checkpoint(tmp_path):
+    from gimwarp.export import export_checkpoint
+
+    path = _checkpoint(tmp_path, "gimloco")
+    onnx_path = export_checkpoint(path, str(tmp_path / "exported"))[0]
+    kw = dict(
+        device="cpu", num_envs=3, steps=12, terrains=("slopes",), ranges=("linear",), cols=1, grid=TINY_GRID
+    )
+    a, b = (ev.evaluate([p], verbose=False, **kw)["results"][0] for p in (path, onnx_path))
+    assert b["label"] == "gimloco"
+    assert b["lin_mse"] == pytest.approx(a["lin_mse"], rel=1e-3, abs=1e-5)
+    assert b["ang_mse"] == pytest.approx(a["ang_mse"], rel=1e-3, abs=1e-5)
