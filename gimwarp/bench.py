@@ -269,7 +269,7 @@ def main(cfg: BenchConfig) -> list[dict]:
             f"num_envs {n:>6}  env {row['env_steps_per_s']:>12,.0f} steps/s   raw physics "
             f"{row['raw_env_steps_per_s']:>12,.0f} env steps/s "
             f"({row['raw_physics_steps_per_s']:,.0f} physics steps/s)   env/raw {row['share_of_raw']:.2f}\n"
-            f"{'':16}per env step {row['ms_env_step']:.3f} ms: physics graph {row['ms_physics']:.3f} + "
+            f"{'':16}per env step {row['ms_env_step']:.3f} ms: physics {row['ms_physics']:.3f} + "
             f"project kernels {row['ms_kernels']:.3f} (in place) + torch {row['ms_torch']:.3f} (alone); "
             f"raw mujoco_warp.step x decimation {row['ms_raw_physics']:.3f}\n"
             f"{'':16}build {row['s_build']:.1f} s (terrain {row['s_terrain']:.1f} s), "
