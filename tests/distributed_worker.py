@@ -11,20 +11,11 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import train
-from tests.test_train import SMALL_GRID
+from tests.tiny_training import on_small_grid
 
 
 def main(out_dir: str, resume: str | None) -> None:
-    original = train.build_config
-
-    def build(args, on_gpu):
-        import dataclasses
-
-        cfg = original(args, on_gpu)
-        terrain = dataclasses.replace(cfg.env.terrain, grid=SMALL_GRID)
-        return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, terrain=terrain))
-
-    train.build_config = build
+    train.build_config = on_small_grid(train.build_config)
     args = train.TrainArgs(
         variant="gimloco",
         num_envs=6,

@@ -2,41 +2,19 @@
 the same states it builds the same observation, GIM state and history, and the same actions,
 across resets."""
 
-import dataclasses
-
 import numpy as np
 import pytest
 import torch
 
 from gimwarp import deploy
-from tests.test_env import SMALL_GRID
+from tests.tiny_training import tiny_checkpoint
 
 
 @pytest.fixture(scope="module", params=["gimloco", "himloco"])
 def exported(request, tmp_path_factory):
-    import train
     from gimwarp.export import export_checkpoint
 
-    original = train.build_config
-
-    def build(args, on_gpu):
-        cfg = original(args, on_gpu)
-        terrain = dataclasses.replace(cfg.env.terrain, grid=SMALL_GRID)
-        return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, terrain=terrain))
-
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(train, "build_config", build)
-        args = train.TrainArgs(
-            variant=request.param,
-            num_envs=8,
-            max_iterations=1,
-            num_steps_per_env=4,
-            device="cpu",
-            log_dir=str(tmp_path_factory.mktemp("ckpt")),
-            run_name="tiny",
-            export=False,
-        )
-        checkpoint = train.main(args)
+    checkpoint = tiny_checkpoint(str(tmp_path_factory.mktemp("ckpt")), request.param)
     out = tmp_path_factory.mktemp("export")
     export_checkpoint(checkpoint, str(out))
     return checkpoint, str(out)

@@ -301,20 +301,11 @@ def test_tables_reductions():
 @pytest.mark.filterwarnings("ignore:GridConfig.proportions")
 def test_tables_read_the_tags_rsl_rl_writes(tmp_path, monkeypatch):
     """A real (tiny) training run: rsl-rl's logger writes every tag the tables read."""
-    import dataclasses
-
     import train
     from gimwarp import tables
-    from tests.test_env import SMALL_GRID
+    from tests.tiny_training import on_small_grid
 
-    original = train.build_config
-
-    def build(args, on_gpu):
-        cfg = original(args, on_gpu)
-        terrain = dataclasses.replace(cfg.env.terrain, grid=SMALL_GRID)
-        return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, terrain=terrain))
-
-    monkeypatch.setattr(train, "build_config", build)
+    monkeypatch.setattr(train, "build_config", on_small_grid(train.build_config))
     args = train.TrainArgs(
         variant="himloco",
         num_envs=8,

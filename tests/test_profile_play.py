@@ -1,7 +1,6 @@
 """The profiler and the viewer on Warp's CPU device: the kernel table covers the project's kernels and
 adds up, and a roll-out of a tiny untrained policy writes a readable video, plot and USD."""
 
-import dataclasses
 import os
 
 import numpy as np
@@ -10,7 +9,8 @@ import pytest
 from gimwarp import play as play_mod
 from gimwarp import profile as profile_mod
 from gimwarp.profile import STAGES, format_report, profile_env
-from tests.test_env import SMALL_GRID, small_cfg
+from tests.test_env import small_cfg
+from tests.tiny_training import tiny_checkpoint
 
 PROJECT_KERNELS = (
     "_compute_pd_torque",  # kernels/control.py
@@ -74,27 +74,7 @@ def test_profile_config_is_a_tyro_cli():
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
     """An untrained gimloco policy: one iteration of train.py on 8 envs and the small grid."""
-    import train
-
-    original = train.build_config
-
-    def build(args, on_gpu):
-        cfg = original(args, on_gpu)
-        terrain = dataclasses.replace(cfg.env.terrain, grid=SMALL_GRID)
-        return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, terrain=terrain))
-
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(train, "build_config", build)
-        args = train.TrainArgs(
-            num_envs=8,
-            max_iterations=1,
-            num_steps_per_env=4,
-            device="cpu",
-            log_dir=str(tmp_path_factory.mktemp("ckpt")),
-            run_name="tiny",
-            export=False,
-        )
-        return train.main(args)
+    return tiny_checkpoint(str(tmp_path_factory.mktemp("ckpt")))
 
 
 @pytest.fixture(scope="module")

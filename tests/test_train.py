@@ -1,7 +1,6 @@
 """train.py end to end on the CPU: every variant trains, checkpoints resume exactly, bad flags fail
 early, and the exported policy matches the trained actor."""
 
-import dataclasses
 import json
 
 import numpy as np
@@ -11,7 +10,7 @@ from tensordict import TensorDict
 
 import train
 from gimwarp.train_config import VARIANTS
-from tests.test_env import SMALL_GRID
+from tests.tiny_training import on_small_grid
 
 
 def _args(tmp_path, **kw) -> train.TrainArgs:
@@ -32,14 +31,7 @@ def _args(tmp_path, **kw) -> train.TrainArgs:
 @pytest.fixture(autouse=True)
 def small_grid(monkeypatch):
     """Every run here uses a 2 x 3 grid of small tiles (the default grid takes longer to build)."""
-    original = train.build_config
-
-    def build(args, on_gpu):
-        cfg = original(args, on_gpu)
-        terrain = dataclasses.replace(cfg.env.terrain, grid=SMALL_GRID)
-        return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, terrain=terrain))
-
-    monkeypatch.setattr(train, "build_config", build)
+    monkeypatch.setattr(train, "build_config", on_small_grid(train.build_config))
 
 
 @pytest.mark.parametrize("variant", VARIANTS)
