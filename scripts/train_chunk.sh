@@ -7,7 +7,7 @@
 # exported policy, the resolved config, run_info.json and the TensorBoard events into OUT_DIR.
 # Extra train.py flags may come in $TRAIN_ARGS (e.g. TRAIN_ARGS="--num-steps-per-env 100"); a
 # RUN_SUFFIX keeps such runs apart (logs/VARIANT/VARIANT_TERRAIN_sSEED$RUN_SUFFIX). PLAY=1 then renders
-# the trained policy (gimwarp.play: GIF, tracking plot; EGL on a GPU machine) into OUT_DIR.
+# the trained policy (gimwarp.play: GIF, tracking plot; it picks EGL first) into OUT_DIR.
 set -euo pipefail
 variant=$1 terrain=$2 iters=$3 minutes=$4 out=$5 resume=${6:-} seed=${7:-1}
 mkdir -p "$out"
@@ -23,7 +23,7 @@ cp "$last" "$run"/config.yaml "$run"/run_info.json "$out"/
 for f in policy.onnx gim.json; do [ -f "$run/$f" ] && cp "$run/$f" "$out/"; done
 tar -C "$run" -czf "$out/events.tgz" $(cd "$run" && ls events.* 2>/dev/null) || true
 if [ "${PLAY:-0}" = 1 ]; then
-  MUJOCO_GL=${MUJOCO_GL:-egl} timeout 120 python -m gimwarp.play --checkpoint "$last" --num-envs 4 --steps 300 \
+  timeout 120 python -m gimwarp.play --checkpoint "$last" --num-envs 4 --steps 300 \
     --render-every 4 --width 320 --height 240 --video "$out/play.gif" --plot "$out/tracking.png" 2>&1 \
     | grep -v '^Module' > "$out/play.log" || true
   tail -n 3 "$out/play.log"
