@@ -2,7 +2,7 @@
 # Keep what one train_chunk.sh chunk brought back from the GPU machine:
 #   bash scripts/collect_chunk.sh CHUNK_OUT_DIR RUN_NAME
 # TensorBoard events (added to the earlier chunks' files), config.yaml, run_info.json (one per
-# chunk: card, commit, command), train.log (gzipped) and the exported policy go to results/training/RUN_NAME
+# chunk: card, commit, command), train.log (gzipped), the exported policy and its rendering (PLAY=1) go to results/training/RUN_NAME
 # (committed; `python -m gimwarp.tables --runs results/training` reads them); the checkpoint goes to
 # checkpoints/RUN_NAME (git-ignored) for the next chunk's --resume.
 set -euo pipefail
@@ -14,6 +14,6 @@ cp "$src/config.yaml" "$dst/"
 it=$(ls "$src"/model_*.pt | sed -E 's/.*model_([0-9]+)\.pt/\1/' | sort -n | tail -n 1)
 cp "$src/run_info.json" "$dst/run_info_to_$it.json"
 gzip -c "$src/train.log" > "$dst/train_to_$it.log.gz"
-for f in policy.onnx gim.json; do [ -f "$src/$f" ] && cp "$src/$f" "$dst/"; done
+for f in policy.onnx gim.json play.gif tracking.png play.log; do [ -f "$src/$f" ] && cp "$src/$f" "$dst/"; done
 cp "$src/model_$it.pt" "$ckpt/"
 echo "$dst: events $(ls "$dst" | grep -c events) file(s); checkpoint $ckpt/model_$it.pt"
