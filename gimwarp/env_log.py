@@ -62,6 +62,7 @@ class EnvLogMixin:
         """Everything the next step depends on, as host numpy arrays (plus the log counter)."""
         out = {k: v.numpy().copy() for k, v in self._state_arrays().items()}
         out["_steps_since_log"] = self._steps_since_log
+        out["_running_at_last_log"] = self._running_at_last_log.cpu().numpy().copy()
         return out
 
     def load_state_dict(self, state: dict) -> None:
@@ -75,6 +76,13 @@ class EnvLogMixin:
                 raise ValueError(f"env state {k!r} has shape {state[k].shape}, this env {arr.shape}")
             arr.assign(state[k])
         self._steps_since_log = int(state["_steps_since_log"])
+        # The reward already counted by the last log: without it the first log after a resume would
+        # count every running episode's reward again (NLTS far above 1). Checkpoints written before
+        # it was saved were all taken right after a log, when it equals the running sums.
+        running = state.get("_running_at_last_log")
+        if running is None:
+            running = wp.to_torch(self.episode_sums).sum(dim=0).cpu().numpy()
+        self._running_at_last_log = torch.as_tensor(running, device=self.device).clone()
 
     # ----------------------------------------------------------------------------------------------
     # Logging (device reductions; the host reads them once per log interval)
