@@ -9,7 +9,8 @@ part=${2:-all}
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$out/card.txt"
-(git rev-parse HEAD 2>/dev/null || echo "${GIMWARP_COMMIT:-unknown}") | tee "$out/commit.txt"
+# GIMWARP_COMMIT first: the device copy's .git can lag the working tree that travelled with the call.
+(if [ -n "${GIMWARP_COMMIT:-}" ]; then echo "$GIMWARP_COMMIT"; else git rev-parse HEAD 2>/dev/null || echo unknown; fi) | tee "$out/commit.txt"
 run() { local name=$1 limit=$2; shift 2; echo "== $name: $*"; timeout "$limit" "$@" 2>&1 | grep -v '^Module' > "$out/$name.log"; tail -n 16 "$out/$name.log"; }
 if [ "$part" = 1 ] || [ "$part" = all ]; then
   run bench_env 200 python -m gimwarp.bench --device cuda --num-envs 4096 8192 16384 --steps 150 --no-startup --json-out "$out/bench_env.json"
