@@ -7,6 +7,12 @@
 # checkpoints/RUN_NAME (git-ignored) for the next chunk's --resume.
 set -euo pipefail
 src=$1 name=$2
+if [ -f "$src/chunk.tgz" ]; then  # train_chunk.sh's packed output (files_at is read-only: unpack a copy)
+  work=$(mktemp -d)
+  cp "$src"/model_*.pt "$work"/
+  tar -C "$work" -xzf "$src/chunk.tgz"
+  src=$work
+fi
 dst=results/training/$name ckpt=checkpoints/$name
 mkdir -p "$dst" "$ckpt"
 tar -C "$dst" -xzf "$src/events.tgz"

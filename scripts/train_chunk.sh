@@ -8,6 +8,8 @@
 # Extra train.py flags may come in $TRAIN_ARGS (e.g. TRAIN_ARGS="--num-steps-per-env 100"); a
 # RUN_SUFFIX keeps such runs apart (logs/VARIANT/VARIANT_TERRAIN_sSEED$RUN_SUFFIX). PLAY=1 then renders
 # the trained policy (gimwarp.play: GIF, tracking plot; it picks EGL first) into OUT_DIR.
+# The device tool brings back at most 8 files, so OUT_DIR ends with two: the checkpoint and
+# chunk.tgz (everything else); scripts/collect_chunk.sh reads that pair.
 set -euo pipefail
 variant=$1 terrain=$2 iters=$3 minutes=$4 out=$5 resume=${6:-} seed=${7:-1}
 mkdir -p "$out"
@@ -29,4 +31,6 @@ if [ "${PLAY:-0}" = 1 ]; then
   tail -n 3 "$out/play.log"
 fi
 grep -E "Learning iteration|Steps per second|Metrics/NLTS|Curriculum/terrain_level|Collection time|Learning time" \
-  "$out/train.log" | tail -n 12
+  "$out/train.log" | tail -n 12 || true
+( cd "$out" && tar -czf chunk.tgz --exclude='model_*.pt' --exclude=chunk.tgz . ) \
+  && find "$out" -mindepth 1 -maxdepth 1 ! -name chunk.tgz ! -name 'model_*.pt' -exec rm -rf {} +
