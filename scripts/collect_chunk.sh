@@ -9,6 +9,7 @@ set -euo pipefail
 src=$1 name=$2
 if [ -f "$src/chunk.tgz" ]; then  # train_chunk.sh's packed output (files_at is read-only: unpack a copy)
   work=$(mktemp -d)
+  trap 'rm -rf "$work"' EXIT
   cp "$src"/model_*.pt "$work"/
   tar -C "$work" -xzf "$src/chunk.tgz"
   src=$work

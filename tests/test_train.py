@@ -9,6 +9,7 @@ import torch
 from tensordict import TensorDict
 
 import train
+from gimwarp.tables import read_scalars
 from gimwarp.train_config import VARIANTS
 from tests.tiny_training import on_small_grid
 
@@ -53,15 +54,6 @@ def _params(path):
     return {k: v.clone() for k, v in ckpt["actor_state_dict"].items()}, ckpt["iter"]
 
 
-def _logged(run_dir, tag):
-    """{iteration: value} of one TensorBoard scalar of a run."""
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-    events = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
-    events.Reload()
-    return {e.step: e.value for e in events.Scalars(tag)}
-
-
 def test_resume_equals_an_uninterrupted_run(tmp_path):
     full = train.main(_args(tmp_path / "a", max_iterations=4))
     part = train.main(_args(tmp_path / "b", max_iterations=2))
@@ -72,9 +64,10 @@ def test_resume_equals_an_uninterrupted_run(tmp_path):
     for k in p_full:
         assert torch.equal(p_full[k], p_res[k]), k
     # The logged metrics continue too: the first log after the resume covers only its own steps.
+    scalars_full = read_scalars(str(tmp_path / "a" / "gimloco" / "run"))
+    scalars_res = read_scalars(str(tmp_path / "c" / "gimloco" / "run"))
     for tag in ("Metrics/NLTS", "Metrics/NATS"):
-        logged_full = _logged(tmp_path / "a" / "gimloco" / "run", tag)
-        logged_res = _logged(tmp_path / "c" / "gimloco" / "run", tag)
+        logged_full, logged_res = (dict(zip(*s[tag], strict=True)) for s in (scalars_full, scalars_res))
         assert sorted(logged_res) == [2, 3], tag
         for it in (2, 3):
             assert logged_res[it] == pytest.approx(logged_full[it], rel=1e-6, abs=1e-7), (tag, it)
