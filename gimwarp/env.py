@@ -200,6 +200,7 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
             self.action,
             self.action_prev,
             self.action_prev2,
+            self.nonfinite,
             self.reward,
             self.episode_sums,
         )

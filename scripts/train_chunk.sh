@@ -32,5 +32,8 @@ if [ "${PLAY:-0}" = 1 ]; then
 fi
 grep -E "Learning iteration|Steps per second|Metrics/NLTS|Curriculum/terrain_level|Collection time|Learning time" \
   "$out/train.log" | tail -n 12 || true
-( cd "$out" && tar -czf chunk.tgz --exclude='model_*.pt' --exclude=chunk.tgz . ) \
+# Packed outside OUT_DIR first: tar exits 1 ("file changed as we read it") when its archive grows in
+# the folder it reads.
+tmp_tgz=$(mktemp --suffix=.tgz)
+( cd "$out" && tar -czf "$tmp_tgz" --exclude='model_*.pt' . ) && mv "$tmp_tgz" "$out/chunk.tgz" \
   && find "$out" -mindepth 1 -maxdepth 1 ! -name chunk.tgz ! -name 'model_*.pt' -exec rm -rf {} +

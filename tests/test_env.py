@@ -124,14 +124,21 @@ def test_nonfinite_state_resets_only_that_env_and_is_counted(device):
     env.step(zero)
     qvel = wp.to_torch(env.d.qvel)
     qvel[2, 8] = float("nan")
-    _, _, done, _ = env.step(zero)
+    _, reward, done, _ = env.step(zero)
     assert done.tolist() == [0, 0, 1, 0]
     assert env.counters.numpy()[0] == 1
     for group in ("policy", "critic", "gim", "history"):
         assert torch.isfinite(env.obs[group]).all(), group
     assert np.isfinite(env.d.qvel.numpy()).all()
+    # What reaches PPO and the logs stays finite: the NaN step's reward is 0 and its estimator
+    # target (the transition's regression label) is finite.
+    assert reward[2].item() == 0.0 and torch.isfinite(reward).all()
+    assert np.isfinite(env.estimator_target.numpy()).all()
+    assert np.isfinite(env.episode_sums.numpy()).all()
     log = env.episode_log()
     assert log["Robustness/nonfinite_resets"].item() == 1
+    for key, value in log.items():
+        assert torch.isfinite(value).all(), key
 
 
 def test_log_reports_the_peak_capacity_use(device):

@@ -53,6 +53,7 @@ INPUTS = (
     "action",
     "action_prev",
     "action_prev2",
+    "nonfinite",
 )
 
 
@@ -99,6 +100,7 @@ def _random_state(rng: np.random.Generator, n: int = N) -> dict[str, np.ndarray]
         "action": rng.uniform(-3, 3, (n, NJ)).astype(f),
         "action_prev": rng.uniform(-3, 3, (n, NJ)).astype(f),
         "action_prev2": rng.uniform(-3, 3, (n, NJ)).astype(f),
+        "nonfinite": np.zeros(n, dtype=np.int32),
     }
 
 
@@ -180,6 +182,26 @@ def _one_hot(name: str) -> np.ndarray:
     scales = np.zeros(NUM_TERMS, dtype=np.float32)
     scales[REWARD_TERMS.index(name)] = 1.0
     return scales
+
+
+def test_nonfinite_env_gets_zero_reward_and_keeps_its_episode_sums(device):
+    """An env whose state went NaN (flagged by kernels.state) must not poison the logs: reward 0,
+    episode sums untouched; the other envs are unaffected."""
+    st = _random_state(np.random.default_rng(7))
+    bad = np.zeros(N, dtype=bool)
+    bad[::5] = True
+    st["nonfinite"] = bad.astype(np.int32)
+    for k in ("base_lin_vel", "joint_vel", "foot_pos"):
+        st[k][bad] = np.nan
+    scales = np.ones(NUM_TERMS, dtype=np.float32)
+    r = _Rewards(device, scales, N)
+    r.episode_sums.assign(np.full((N, NUM_TERMS), 2.0, dtype=np.float32))
+    reward, sums = r.step(st)
+    assert np.all(reward[bad] == 0.0)
+    assert np.all(sums[bad] == 2.0)
+    ref = _reference_terms(st)[~bad]
+    np.testing.assert_allclose(reward[~bad], ref.sum(1), rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(sums[~bad], 2.0 + ref, rtol=1e-4, atol=1e-4)
 
 
 def test_random_state_exercises_every_branch():
