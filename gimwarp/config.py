@@ -240,6 +240,10 @@ class TerminationConfig:
     min_base_height: float = 0.1
     """Terminate when the base centre is lower than this above the terrain under it (m): lying on
     the ground, or off the edge of the heightfield."""
+    diverged_speed: float = 100.0
+    """A generalised velocity entry above this (m/s or rad/s) marks the env's state as diverged
+    (exploding contacts), as NaN/inf does: it terminates, gets reward 0 for that step and counts in
+    Robustness/diverged_resets. The Go2's joints are limited to 30.1 / 30.1 / 15.7 rad/s (GO2.md)."""
 
 
 @dataclass
@@ -376,6 +380,8 @@ def validate(cfg: EnvConfig) -> None:
             raise _fail(f"init.{name}", getattr(cfg.init, name), "a non-negative number")
     if not 0 < cfg.termination.max_tilt <= math.pi:
         raise _fail("termination.max_tilt", cfg.termination.max_tilt, "an angle in (0, pi] rad")
+    if not (math.isfinite(cfg.termination.diverged_speed) and cfg.termination.diverged_speed > 0):
+        raise _fail("termination.diverged_speed", cfg.termination.diverged_speed, "a positive finite speed")
 
 
 def replace(cfg, **changes):

@@ -136,6 +136,7 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
         d = self.d
         state.robot_state(
             self.foot_body,
+            self.cfg.termination.diverged_speed,
             d.qpos,
             d.qvel,
             d.xpos,
@@ -154,7 +155,7 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
             self.foot_contact,
             self.base_contact,
             self.leg_contact,
-            self.nonfinite,
+            self.diverged,
         )
 
     def _rewards_and_terminations(self):
@@ -200,7 +201,7 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
             self.action,
             self.action_prev,
             self.action_prev2,
-            self.nonfinite,
+            self.diverged,
             self.reward,
             self.episode_sums,
         )
@@ -216,7 +217,7 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
             self.projected_gravity,
             self.base_pos,
             self.terrain_height,
-            self.nonfinite,
+            self.diverged,
             self.episode_step,
             d.overflow,
             self.done,

@@ -121,7 +121,7 @@ class EnvLogMixin:
             log["Curriculum/terrain_level"] = wp.to_torch(self.mean_terrain_level)[0].clone()
             log["Curriculum/max_command_x"] = wp.to_torch(self.lin_x_range)[1].clone()
             counters = wp.to_torch(self.counters).to(torch.float32)
-            log["Robustness/nonfinite_resets"] = counters[0].clone()
+            log["Robustness/diverged_resets"] = counters[0].clone()
             log["Robustness/overflow_resets"] = counters[1].clone()
             log["Robustness/contact_buffer_full"] = counters[2].clone()
             # Peak use of MuJoCo Warp's capacities over the interval (after each step's last

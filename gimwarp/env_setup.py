@@ -100,7 +100,7 @@ class EnvSetupMixin:
         self.foot_contact = z((n, 4), dtype=int)
         self.base_contact = z(n, dtype=int)
         self.leg_contact = z(n, dtype=int)
-        self.nonfinite = z(n, dtype=int)
+        self.diverged = z(n, dtype=int)
         self.terrain_height = z(n, dtype=float)
         # commands, disturbances, episode
         self.command = z(n, dtype=wp.vec3)

@@ -27,10 +27,11 @@ Protocol (docs/EVAL.md, paper Table I), and the choices the paper leaves open:
   (friction, payload, COM, Kp/Kd, motor strength, action delay) and the observation noise stay as in
   training: they model the robot and its sensors, not an external disturbance.
 - Actions are the policy's deterministic (mean) output.
-- Falls: a trial stops counting at its first termination (base contact, tilt, too low, non-finite or
-  solver overflow): the step on which it terminates and every later step are excluded (the env
-  resets that robot, and its later steps belong to another episode). The MSE is the pooled mean over
-  every counted (trial, step) pair, and the fall rate (trials that terminated) is reported beside it.
+- Falls: a trial stops counting at its first termination (base contact, tilt, too low, diverged
+  state (NaN or exploding speeds) or solver overflow): the step on which it terminates and every
+  later step are excluded (the env resets that robot, and its later steps belong to another
+  episode). The MSE is the pooled mean over every counted (trial, step) pair, and the fall rate
+  (trials that terminated) is reported beside it.
 - Every checkpoint sees the same robots and, up to falls, the same command sequence: the env seed is
   this tool's --seed (plus the repeat index), not the checkpoint's training seed.
 - Trials: num_envs per repeat, repeats until `trials` (the last repeat's extra envs are dropped).

@@ -16,6 +16,7 @@ resolved training config, so that `python -m gimwarp.play --checkpoint DIR/polic
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import json
 import os
 
@@ -151,6 +152,14 @@ def deployment_info(cfg: TrainConfig, rcfg: dict) -> dict:
     return info
 
 
+def onnx_module(actor: torch.nn.Module) -> torch.nn.Module:
+    """The actor's ONNX-exportable module. rsl-rl 5.5.1's models take a required `verbose` argument,
+    5.5.2 dropped it; pyproject allows both (the GPU machine's stage has 5.5.1)."""
+    if "verbose" in inspect.signature(actor.as_onnx).parameters:
+        return actor.as_onnx(verbose=False)
+    return actor.as_onnx()
+
+
 def export_checkpoint(checkpoint: str, out_dir: str | None = None) -> list[str]:
     """Write policy.onnx, policy.pt (TorchScript) and gim.json beside the checkpoint (or in out_dir)."""
     actor, cfg, rcfg = load_actor(checkpoint)
@@ -159,7 +168,7 @@ def export_checkpoint(checkpoint: str, out_dir: str | None = None) -> list[str]:
     onnx_path = os.path.join(out_dir, "policy.onnx")
     jit_path = os.path.join(out_dir, "policy.pt")
     info_path = os.path.join(out_dir, "gim.json")
-    onnx_model = actor.as_onnx()  # rsl-rl 5.5.2 dropped its verbose argument
+    onnx_model = onnx_module(actor)
     onnx_model.eval()
     tmp = onnx_path + ".tmp"
     torch.onnx.export(

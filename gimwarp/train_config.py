@@ -178,5 +178,6 @@ def rsl_rl_config(cfg: TrainConfig, run_name: str = "") -> dict:
             "hidden_dims": list(p.critic_hidden_dims),
             "activation": p.activation,
         },
-        "check_for_nan": False,  # the env resets non-finite envs itself; a host check per step costs a sync
+        # The env resets diverged (NaN, exploding) envs itself; a host check per step costs a sync.
+        "check_for_nan": False,
     }

@@ -37,7 +37,7 @@ def _check_terminations(
     projected_gravity: wp.array(dtype=wp.vec3),
     base_pos: wp.array(dtype=wp.vec3),
     terrain_height: wp.array(dtype=float),
-    nonfinite: wp.array(dtype=int),
+    diverged: wp.array(dtype=int),
     # out
     episode_step_out: wp.array(dtype=int),
     overflow_out: wp.array(dtype=int),
@@ -49,7 +49,7 @@ def _check_terminations(
     worldid = wp.tid()
     steps = episode_step_out[worldid] + 1
     episode_step_out[worldid] = steps
-    bad = nonfinite[worldid] != 0
+    bad = diverged[worldid] != 0
     flags = overflow_out[worldid]
     lost = (flags & fatal_overflow) != 0
     if bad:
@@ -190,7 +190,7 @@ def check_terminations(
     projected_gravity: wp.array,
     base_pos: wp.array,
     terrain_height: wp.array,
-    nonfinite: wp.array,
+    diverged: wp.array,
     episode_step_out: wp.array,
     overflow_out: wp.array,
     done_out: wp.array,
@@ -209,13 +209,13 @@ def check_terminations(
         contacts or constraints were truncated): the env is reset and counted.
       global_overflow: overflow bits that MuJoCo Warp sets in every world at once (the shared
         contact buffer ran full): counted once, not reset.
-      base_contact, nonfinite: (nworld,) int flags from kernels.state.
+      base_contact, diverged: (nworld,) int flags from kernels.state.
       projected_gravity: (nworld,) vec3. base_pos: (nworld,) vec3.
       terrain_height: (nworld,) terrain z under the base.
       episode_step_out: (nworld,) int, incremented.
       overflow_out: (nworld,) MuJoCo Warp's sticky overflow bitmask, cleared after reading.
       done_out, time_out_out, terminated_out: (nworld,) int.
-      counters_out: (3,) int, accumulated: [non-finite resets, overflow resets, global overflows].
+      counters_out: (3,) int, accumulated: [diverged-state resets, overflow resets, global overflows].
     """
     wp.launch(
         _check_terminations,
@@ -231,7 +231,7 @@ def check_terminations(
             projected_gravity,
             base_pos,
             terrain_height,
-            nonfinite,
+            diverged,
         ],
         outputs=[episode_step_out, overflow_out, done_out, time_out_out, terminated_out, counters_out],
     )

@@ -135,13 +135,13 @@ def _compute_rewards(
     action: wp.array2d(dtype=float),
     action_prev: wp.array2d(dtype=float),
     action_prev2: wp.array2d(dtype=float),
-    nonfinite: wp.array(dtype=int),
+    diverged: wp.array(dtype=int),
     # out
     reward_out: wp.array(dtype=float),
     episode_sums_out: wp.array2d(dtype=float),
 ):
     worldid = wp.tid()
-    if nonfinite[worldid] != 0:
+    if diverged[worldid] != 0:
         # A NaN/inf state has no reward: the env terminates and resets this step, and its NaN terms
         # must not reach the episode sums (NLTS and the logged rewards would read NaN).
         reward_out[worldid] = 0.0
@@ -274,7 +274,7 @@ def compute_rewards(
     action: wp.array,
     action_prev: wp.array,
     action_prev2: wp.array,
-    nonfinite: wp.array,
+    diverged: wp.array,
     reward_out: wp.array,
     episode_sums_out: wp.array,
 ):
@@ -301,7 +301,7 @@ def compute_rewards(
       leg_contact: (nworld,) bitmask of thigh/calf geoms touching the terrain (kernels.state);
         the collision term counts the set bits.
       action, action_prev, action_prev2: (nworld, njoint) policy actions at t, t-1, t-2.
-      nonfinite: (nworld,) int, 1 where the state holds NaN/inf (kernels.state): that env's reward
+      diverged: (nworld,) int, 1 where the state holds NaN/inf (kernels.state): that env's reward
         is 0 and its episode sums are left as they were.
       reward_out: (nworld,) overwritten with sum_i scales[i] * term_i (clipped at 0 with only_positive).
       episode_sums_out: (nworld, NUM_TERMS) accumulates scales[i] * term_i; the env zeroes a row
@@ -341,7 +341,7 @@ def compute_rewards(
             action,
             action_prev,
             action_prev2,
-            nonfinite,
+            diverged,
         ],
         outputs=[reward_out, episode_sums_out],
     )

@@ -28,6 +28,7 @@ def base_quat(qpos: wp.array2d(dtype=float), worldid: int) -> wp.quat:
 def _compute_robot_state(
     # in
     foot_body: wp.array(dtype=int),
+    max_speed: float,
     qpos: wp.array2d(dtype=float),
     qvel: wp.array2d(dtype=float),
     xpos: wp.array2d(dtype=wp.vec3),
@@ -47,7 +48,7 @@ def _compute_robot_state(
     foot_contact_out: wp.array2d(dtype=int),
     base_contact_out: wp.array(dtype=int),
     leg_contact_out: wp.array(dtype=int),
-    nonfinite_out: wp.array(dtype=int),
+    diverged_out: wp.array(dtype=int),
 ):
     worldid = wp.tid()
     q = base_quat(qpos, worldid)
@@ -60,12 +61,15 @@ def _compute_robot_state(
     forward = wp.quat_rotate(q, wp.vec3(1.0, 0.0, 0.0))
     heading_out[worldid] = wp.atan2(forward[1], forward[0])
 
-    finite = int(1)
+    # Diverged: NaN/inf anywhere, or a speed no Go2 motion reaches. Exploding contacts mostly give
+    # huge but finite velocities (foot_clearance episode sums of -1e13 on the grid otherwise).
+    ok = int(1)
     for i in range(qpos.shape[1]):
-        finite = finite & int(wp.isfinite(qpos[worldid, i]))
+        ok = ok & int(wp.isfinite(qpos[worldid, i]))
     for i in range(qvel.shape[1]):
-        finite = finite & int(wp.isfinite(qvel[worldid, i]))
-    nonfinite_out[worldid] = 1 - finite
+        # written so that NaN fails it too
+        ok = ok & int(wp.abs(qvel[worldid, i]) <= max_speed)
+    diverged_out[worldid] = 1 - ok
 
     for j in range(joint_pos_out.shape[1]):
         joint_pos_out[worldid, j] = qpos[worldid, 7 + j]
@@ -118,6 +122,7 @@ def _accumulate_contacts(
 
 def robot_state(
     foot_body: wp.array,
+    max_speed: float,
     qpos: wp.array,
     qvel: wp.array,
     xpos: wp.array,
@@ -136,7 +141,7 @@ def robot_state(
     foot_contact_out: wp.array,
     base_contact_out: wp.array,
     leg_contact_out: wp.array,
-    nonfinite_out: wp.array,
+    diverged_out: wp.array,
 ):
     """Fill the per-world robot state from MuJoCo Warp data, and clear the contact flags.
 
@@ -144,6 +149,7 @@ def robot_state(
 
     Args:
       foot_body: (4,) body ids of the feet, policy leg order.
+      max_speed: a |qvel| entry above this (m/s, rad/s) marks the world as diverged.
       qpos, qvel: (nworld, nq), (nworld, nv) MuJoCo Warp state; a floating base first.
       xpos, subtree_com: (nworld, nbody) body positions and subtree centres of mass.
       cvel: (nworld, nbody) com-based spatial velocities.
@@ -155,12 +161,12 @@ def robot_state(
       joint_pos_out, joint_vel_out: (nworld, 12) joint angles and velocities.
       foot_pos_out, foot_vel_out: (nworld, 4) feet positions and velocities, world frame.
       foot_contact_out, base_contact_out, leg_contact_out: cleared (see contact_flags).
-      nonfinite_out: (nworld,) 1 where qpos or qvel holds NaN or inf.
+      diverged_out: (nworld,) 1 where qpos or qvel holds NaN or inf, or |qvel| exceeds max_speed.
     """
     wp.launch(
         _compute_robot_state,
         dim=qpos.shape[0],
-        inputs=[foot_body, qpos, qvel, xpos, subtree_com, cvel],
+        inputs=[foot_body, float(max_speed), qpos, qvel, xpos, subtree_com, cvel],
         outputs=[
             base_pos_out,
             base_quat_out,
@@ -175,7 +181,7 @@ def robot_state(
             foot_contact_out,
             base_contact_out,
             leg_contact_out,
-            nonfinite_out,
+            diverged_out,
         ],
     )
 

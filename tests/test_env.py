@@ -118,7 +118,7 @@ def test_deterministic_for_a_seed(device):
     assert not torch.equal(a, c)
 
 
-def test_nonfinite_state_resets_only_that_env_and_is_counted(device):
+def test_diverged_state_resets_only_that_env_and_is_counted(device):
     env = Go2Env(small_cfg(4, **{"init.random_episode_start": False}), device=device)
     zero = torch.zeros((4, 12), device=env.device)
     env.step(zero)
@@ -136,7 +136,7 @@ def test_nonfinite_state_resets_only_that_env_and_is_counted(device):
     assert np.isfinite(env.estimator_target.numpy()).all()
     assert np.isfinite(env.episode_sums.numpy()).all()
     log = env.episode_log()
-    assert log["Robustness/nonfinite_resets"].item() == 1
+    assert log["Robustness/diverged_resets"].item() == 1
     for key, value in log.items():
         assert torch.isfinite(value).all(), key
 

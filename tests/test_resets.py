@@ -39,7 +39,7 @@ CASES = [
     ("low_base", {"clearance": 0.9 * MIN_HEIGHT}),
     ("base_just_high_enough", {"clearance": 1.1 * MIN_HEIGHT}),
     ("below_terrain", {"clearance": -0.05}),
-    ("nonfinite", {"nonfinite": 1}),
+    ("diverged", {"diverged": 1}),
     ("fatal_overflow", {"overflow": int(mjw.OverflowType.NEFC)}),
     ("fatal_overflow_hfield", {"overflow": int(mjw.OverflowType.HFIELD)}),
     ("other_overflow", {"overflow": int(mjw.OverflowType.ITERATIONS)}),
@@ -47,7 +47,7 @@ CASES = [
     ("past_time_out", {"episode_step": MAX_STEPS + 3}),
     ("one_before_time_out", {"episode_step": MAX_STEPS - 2}),
     ("time_out_and_fell", {"episode_step": MAX_STEPS - 1, "tilt": 2.0}),
-    ("time_out_and_nonfinite", {"episode_step": MAX_STEPS - 1, "nonfinite": 1}),
+    ("time_out_and_diverged", {"episode_step": MAX_STEPS - 1, "diverged": 1}),
 ]
 TERMINATED = {
     "tilt_beyond_limit",
@@ -55,11 +55,11 @@ TERMINATED = {
     "base_contact",
     "low_base",
     "below_terrain",
-    "nonfinite",
+    "diverged",
     "fatal_overflow",
     "fatal_overflow_hfield",
     "time_out_and_fell",
-    "time_out_and_nonfinite",
+    "time_out_and_diverged",
 }
 TIMED_OUT = {"time_out", "past_time_out"}
 
@@ -71,7 +71,7 @@ def _termination_inputs(rng):
         "projected_gravity": np.zeros((n, 3), F32),
         "base_pos": np.zeros((n, 3), F32),
         "terrain_height": rng.uniform(-1, 2, n).astype(F32),
-        "nonfinite": np.zeros(n, np.int32),
+        "diverged": np.zeros(n, np.int32),
         "episode_step": rng.integers(0, MAX_STEPS // 2, n).astype(np.int32),
         "overflow": np.zeros(n, np.int32),
     }
@@ -80,7 +80,7 @@ def _termination_inputs(rng):
         yaw = rng.uniform(-np.pi, np.pi)
         x["projected_gravity"][w] = [np.sin(tilt) * np.cos(yaw), np.sin(tilt) * np.sin(yaw), -np.cos(tilt)]
         x["base_pos"][w] = [*rng.uniform(-5, 5, 2), x["terrain_height"][w] + c.get("clearance", 0.3)]
-        for k in ("base_contact", "nonfinite", "overflow", "episode_step"):
+        for k in ("base_contact", "diverged", "overflow", "episode_step"):
             if k in c:
                 x[k][w] = c[k]
     return x
@@ -105,7 +105,7 @@ def _check(x, counters, terminate_on_base_contact=True):
         a["projected_gravity"],
         a["base_pos"],
         a["terrain_height"],
-        a["nonfinite"],
+        a["diverged"],
         a["episode_step"],
         a["overflow"],
         done,
@@ -137,7 +137,7 @@ def test_check_terminations_each_cause(device):
         assert out["done"][w] == (expect_term[w] | expect_to[w]), name
     np.testing.assert_array_equal(out["episode_step"], x["episode_step"] + 1)
     np.testing.assert_array_equal(out["overflow"], 0)  # read and cleared, fatal or not
-    # [non-finite resets, overflow resets, contact-buffer-full events] on top of the old values
+    # [diverged-state resets, overflow resets, contact-buffer-full events] on top of the old values
     np.testing.assert_array_equal(out["counters"], [5 + 2, 6 + 2, 7])
 
 

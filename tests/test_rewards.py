@@ -53,7 +53,7 @@ INPUTS = (
     "action",
     "action_prev",
     "action_prev2",
-    "nonfinite",
+    "diverged",
 )
 
 
@@ -100,7 +100,7 @@ def _random_state(rng: np.random.Generator, n: int = N) -> dict[str, np.ndarray]
         "action": rng.uniform(-3, 3, (n, NJ)).astype(f),
         "action_prev": rng.uniform(-3, 3, (n, NJ)).astype(f),
         "action_prev2": rng.uniform(-3, 3, (n, NJ)).astype(f),
-        "nonfinite": np.zeros(n, dtype=np.int32),
+        "diverged": np.zeros(n, dtype=np.int32),
     }
 
 
@@ -184,13 +184,13 @@ def _one_hot(name: str) -> np.ndarray:
     return scales
 
 
-def test_nonfinite_env_gets_zero_reward_and_keeps_its_episode_sums(device):
+def test_diverged_env_gets_zero_reward_and_keeps_its_episode_sums(device):
     """An env whose state went NaN (flagged by kernels.state) must not poison the logs: reward 0,
     episode sums untouched; the other envs are unaffected."""
     st = _random_state(np.random.default_rng(7))
     bad = np.zeros(N, dtype=bool)
     bad[::5] = True
-    st["nonfinite"] = bad.astype(np.int32)
+    st["diverged"] = bad.astype(np.int32)
     for k in ("base_lin_vel", "joint_vel", "foot_pos"):
         st[k][bad] = np.nan
     scales = np.ones(NUM_TERMS, dtype=np.float32)

@@ -40,7 +40,7 @@ def _warp_data(mjm, qpos, qvel):
     return m, d
 
 
-def _run_robot_state(mjm, d, n):
+def _run_robot_state(mjm, d, n, max_speed=1e6):
     foot_body = wp.array([mjm.body(b).id for b in go2.FOOT_BODIES], dtype=int)
     z = wp.zeros
     out = {
@@ -57,9 +57,9 @@ def _run_robot_state(mjm, d, n):
         "foot_contact": wp.ones((n, 4), dtype=int),  # robot_state must clear these
         "base_contact": wp.ones(n, dtype=int),
         "leg_contact": wp.full(n, 255, dtype=int),
-        "nonfinite": wp.full(n, 7, dtype=int),
+        "diverged": wp.full(n, 7, dtype=int),
     }
-    robot_state(foot_body, d.qpos, d.qvel, d.xpos, d.subtree_com, d.cvel, *out.values())
+    robot_state(foot_body, max_speed, d.qpos, d.qvel, d.xpos, d.subtree_com, d.cvel, *out.values())
     return out
 
 
@@ -122,10 +122,10 @@ def test_robot_state_matches_mujoco(mjm, device):
     assert np.abs(cvel_lin - ref["foot_vel"]).max() > 0.5  # cvel's own linear part is not it
     # cleared flags
     assert not out["foot_contact"].any() and not out["base_contact"].any()
-    assert not out["leg_contact"].any() and not out["nonfinite"].any()
+    assert not out["leg_contact"].any() and not out["diverged"].any()
 
 
-def test_nonfinite_flag_only_in_its_world(mjm, device):
+def test_diverged_flag_only_in_its_world(mjm, device):
     rng = np.random.default_rng(1)
     qpos, qvel = _random_states(mjm, rng, 4)
     with wp.ScopedDevice(device):
@@ -137,7 +137,21 @@ def test_nonfinite_flag_only_in_its_world(mjm, device):
         wp.copy(d.qvel, wp.array(v, dtype=float))
         wp.copy(d.qpos, wp.array(p, dtype=float))
         out = _run_robot_state(mjm, d, 4)
-        np.testing.assert_array_equal(out["nonfinite"].numpy(), [0, 0, 1, 1])
+        np.testing.assert_array_equal(out["diverged"].numpy(), [0, 0, 1, 1])
+
+
+def test_speed_beyond_the_bound_marks_the_world_diverged(mjm, device):
+    """Exploding contacts give huge finite velocities: a |qvel| entry above max_speed is flagged,
+    one at it is not (the bound is inclusive)."""
+    rng = np.random.default_rng(2)
+    qpos, qvel = _random_states(mjm, rng, 4)
+    qvel[1, 3] = 50.0  # at the bound: fine
+    qvel[2, 0] = -50.5  # base linear velocity
+    qvel[3, 14] = 1e7  # a joint
+    with wp.ScopedDevice(device):
+        _, d = _warp_data(mjm, qpos, qvel)
+        out = _run_robot_state(mjm, d, 4, max_speed=50.0)
+        np.testing.assert_array_equal(out["diverged"].numpy(), [0, 0, 1, 1])
 
 
 def _geom_roles(mjm) -> np.ndarray:

@@ -114,6 +114,7 @@ def test_time_limit_stops_after_the_iteration_that_passes_it(tmp_path):
         ({"overrides": ("env.sim.nosuch=1",)}, "--overrides"),
         ({"overrides": ("env.sim.njmax=lots",)}, "--overrides"),
         ({"overrides": ("env.sim.njmax=8",)}, "sim.njmax"),  # parsed, then rejected by validate
+        ({"overrides": ("env.termination.diverged_speed=-1",)}, "termination.diverged_speed"),
     ],
 )
 def test_bad_flags_fail_before_any_work(tmp_path, kwargs, flag):
@@ -147,3 +148,18 @@ def test_exported_onnx_matches_the_actor(tmp_path, variant):
     with torch.no_grad():
         direct = actor(obs).numpy()
     np.testing.assert_allclose(direct, expected, atol=1e-5, rtol=1e-5)
+
+
+def test_onnx_module_calls_both_rsl_rl_signatures():
+    from gimwarp.export import onnx_module
+
+    class Old(torch.nn.Module):  # rsl-rl 5.5.1
+        def as_onnx(self, verbose):
+            return ("old", verbose)
+
+    class New(torch.nn.Module):  # rsl-rl 5.5.2
+        def as_onnx(self):
+            return ("new",)
+
+    assert onnx_module(Old()) == ("old", False)
+    assert onnx_module(New()) == ("new",)
