@@ -27,6 +27,7 @@ max velocity command "Curriculum/max_command_x" (MVC); timings "Perf/collection_
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -123,7 +124,23 @@ def load_run(run_dir: str) -> Run:
         variant = cfg.get("variant", variant)
         env = cfg.get("env", {}) or {}
         seed, num_envs = env.get("seed"), env.get("num_envs")
-    return Run(os.path.normpath(run_dir), variant, seed, num_envs, read_scalars(run_dir))
+    return Run(os.path.normpath(run_dir), variant, seed, num_envs, _finite(read_scalars(run_dir)))
+
+
+def _finite(scalars: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Drop NaN/inf values: runs logged before commit bf5a3c0 have NaN NLTS/NATS in every interval in
+    which an env diverged (its NaN reward reached the episode sums)."""
+    out = {}
+    for tag, (steps, values) in scalars.items():
+        ok = np.isfinite(values)
+        out[tag] = (steps[ok], values[ok])
+    return out
+
+
+def up_to(run: Run, last_iteration: int) -> Run:
+    """The run cut after `last_iteration` (kept): runs of different lengths compared at one iteration."""
+    cut = {t: (s[s <= last_iteration], v[s <= last_iteration]) for t, (s, v) in run.scalars.items()}
+    return dataclasses.replace(run, scalars=cut)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -345,12 +362,19 @@ class TablesArgs:
     """Folder of tables.json, tables.csv, runs.csv, tables.txt and fig4.png."""
     last_fraction: float = 0.1
     """Share of each run's last iterations averaged for Tables II/III (paper: 200 of 2000)."""
+    up_to_iteration: int | None = None
+    """Cut every run after this iteration first, to compare runs of different lengths at the same
+    iteration (None: each run to its end)."""
 
 
 def main(args: TablesArgs) -> dict:
     if not 0.0 < args.last_fraction <= 1.0:
         raise ValueError(f"--last-fraction {args.last_fraction!r} is invalid: allowed (0, 1]")
+    if args.up_to_iteration is not None and args.up_to_iteration < 0:
+        raise ValueError(f"--up-to-iteration {args.up_to_iteration!r} is invalid: allowed None or >= 0")
     runs = [load_run(p) for p in discover_runs(list(args.runs))]
+    if args.up_to_iteration is not None:
+        runs = [up_to(r, args.up_to_iteration) for r in runs]
     summary = summarise(runs, args.last_fraction)
     paths = write_outputs(runs, summary, args.out_dir)
     print(format_tables(summary))

@@ -2,6 +2,7 @@
 CPU, and the training-log tables (II, III, IV and Fig. 4) from synthetic TensorBoard logs."""
 
 import csv
+import dataclasses
 import json
 import math
 
@@ -258,6 +259,32 @@ def test_tables_from_synthetic_logs(synthetic_runs):
     text = (out / "tables.txt").read_text()
     for t in ("TABLE II", "TABLE III", "TABLE IV", "gimloco", "himloco"):
         assert t in text
+
+
+def test_tables_up_to_an_iteration(synthetic_runs):
+    from gimwarp import tables
+
+    _, tmp_path = synthetic_runs
+    args = tables.TablesArgs(runs=[str(tmp_path / "logs")], out_dir=str(tmp_path / "o"), up_to_iteration=9)
+    v = tables.main(args)["variants"]
+    # 10 iterations kept, last 10 % = iteration 9 alone: NLTS = final - 0.5 + 0.09
+    assert v["gimloco"]["NLTS_mean"] == pytest.approx(0.75 - 0.41)
+    assert v["himloco"]["MRTL_mean"] == pytest.approx(10 * (0.75 - 0.41))
+    with pytest.raises(ValueError, match="--up-to-iteration"):
+        tables.main(dataclasses.replace(args, up_to_iteration=-1))
+
+
+def test_tables_drop_nonfinite_logged_values(tmp_path):
+    from torch.utils.tensorboard import SummaryWriter
+
+    from gimwarp import tables
+
+    writer = SummaryWriter(log_dir=str(tmp_path))
+    for it, x in enumerate([0.1, float("nan"), 0.3, float("inf")]):
+        writer.add_scalar("Metrics/NLTS", x, it)
+    writer.close()
+    steps, values = tables.load_run(str(tmp_path)).scalars["Metrics/NLTS"]
+    assert steps.tolist() == [0, 2] and values.tolist() == pytest.approx([0.1, 0.3])
 
 
 def test_curves_average_over_seeds(synthetic_runs):
