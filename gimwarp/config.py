@@ -240,10 +240,13 @@ class TerminationConfig:
     min_base_height: float = 0.1
     """Terminate when the base centre is lower than this above the terrain under it (m): lying on
     the ground, or off the edge of the heightfield."""
-    diverged_speed: float = 100.0
+    diverged_speed: float = 1000.0
     """A generalised velocity entry above this (m/s or rad/s) marks the env's state as diverged
     (exploding contacts), as NaN/inf does: it terminates, gets reward 0 for that step and counts in
-    Robustness/diverged_resets. The Go2's joints are limited to 30.1 / 30.1 / 15.7 rad/s (GO2.md)."""
+    Robustness/diverged_resets. Far above any real motion, not just the Go2's 30 rad/s joint limit
+    (GO2.md): the model has no motor torque-speed curve, and random actions of +-3 on the grid
+    reached 95 rad/s at the joints and 67 at the base (64 envs x 300 steps, CPU, 2026-12-15), while
+    the exploded states on the H100 grid runs had speeds of order 1e7 and more."""
 
 
 @dataclass
