@@ -246,7 +246,8 @@ class TerminationConfig:
     Robustness/diverged_resets. Far above any real motion, not just the Go2's 30 rad/s joint limit
     (GO2.md): the model has no motor torque-speed curve, and random actions of +-3 on the grid
     reached 95 rad/s at the joints and 67 at the base (64 envs x 300 steps, CPU, 2026-12-15), while
-    the exploded states on the H100 grid runs had speeds of order 1e7 and more."""
+    the exploded states of the H100 grid runs gave foot_clearance episode sums near -1e13, which
+    needs foot speeds many orders of magnitude above it."""
 
 
 @dataclass
