@@ -29,6 +29,12 @@ class SimConfig:
     """Let the thigh/calf capsules collide with the terrain (knees on stair edges; they also feed
     the collision penalty). Off is faster, but a folded leg then sinks through the ground: 64 randomised
     robots under zero actions on flat ground fell 57 times in 2 s instead of 16 (CPU)."""
+    compile_workers: int | None = None
+    """Threads that compile the Warp modules of the first reset and step in parallel when the env
+    is built (gimwarp.precompile); 1: Warp's own one-at-a-time compile at each module's first
+    launch. None: one per CPU core for a CUDA device (NVRTC), 1 for Warp's CPU device (on the
+    2-core machine two threads gained nothing: 63 s against 45 s of build + first step, cold
+    cache, with a second process busy). Matters only with a cold kernel cache."""
 
 
 @dataclass
@@ -300,6 +306,8 @@ def validate(cfg: EnvConfig) -> None:
         raise _fail("eval_command_interval", cfg.eval_command_interval, "an integer >= 1")
     if cfg.sim.decimation < 1:
         raise _fail("sim.decimation", cfg.sim.decimation, "an integer >= 1")
+    if cfg.sim.compile_workers is not None and cfg.sim.compile_workers < 1:
+        raise _fail("sim.compile_workers", cfg.sim.compile_workers, "None (one per core) or an integer >= 1")
     if cfg.sim.nconmax < 4:
         raise _fail("sim.nconmax", cfg.sim.nconmax, "an integer >= 4 (one contact per foot)")
     if cfg.sim.njmax < 16:

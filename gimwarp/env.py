@@ -17,7 +17,9 @@ project's PPO does; rsl-rl's stock PPO keeps a reference, see gimwarp/ppo.py).
 from __future__ import annotations
 
 import math
+import os
 import time
+import warnings
 
 import mujoco_warp as mjw
 import numpy as np
@@ -26,6 +28,7 @@ import warp as wp
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
+from gimwarp import precompile
 from gimwarp.config import EnvConfig, validate
 from gimwarp.env_log import EnvLogMixin
 from gimwarp.env_setup import EnvSetupMixin
@@ -80,8 +83,33 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
         self._steps_since_log = 0
         self._running_at_last_log = torch.zeros(rewards.NUM_TERMS, device=self.device)
         self.extras: dict = {}
+        self._precompile()
         self._first_reset()
         self.startup_seconds["total"] = time.perf_counter() - t0
+
+    def _precompile(self):
+        """Compile every Warp module the first reset and step launch, in parallel (gimwarp.precompile):
+        a cold kernel cache otherwise compiles them one at a time at their first launches."""
+        workers = self.cfg.sim.compile_workers
+        if workers is None:
+            workers = (os.cpu_count() or 1) if self.wp_device.is_cuda else 1
+        if workers == 1:
+            return
+        t0 = time.perf_counter()
+        snapshot = self.state_dict()
+        try:
+            with wp.ScopedDevice(self.wp_device):
+                entries = precompile.launched_modules(lambda: (self._first_reset(), self._step_device()))
+        except Exception as err:
+            # An optimisation only: say so, and let each module compile at its first launch.
+            warnings.warn(f"parallel precompile skipped ({err!r})", stacklevel=3)
+            return
+        finally:
+            # The recording pass ran the host code and memcpy/memset calls on unchanged data.
+            self.load_state_dict(snapshot)
+        self.startup_seconds["precompile_modules"] = len(entries)
+        precompile.compile_modules(entries, workers)
+        self.startup_seconds["precompile"] = time.perf_counter() - t0
 
     def _first_reset(self):
         cfg, n = self.cfg, self.num_envs

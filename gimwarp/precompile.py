@@ -1,0 +1,87 @@
+"""Compile the Warp modules of a function in parallel before its first real run.
+
+Warp compiles a module on its first launch, one module at a time; MuJoCo Warp's step launches
+kernels from some 65 modules (most generated for the model: collision pairs, solver variants), so a
+cold kernel cache makes the env's first step the bulk of start-up (110 s on an H100, 30 s on the
+2-core CPU). `launched_modules` runs the function once with every launch recorded instead of
+executed, which names every (module, device, block_dim) the real run will load; `compile_modules`
+then compiles them on a thread pool (NVRTC and Warp's CPU compiler run outside the GIL).
+
+The recording pass executes everything except kernels: memcpy/memset calls (`wp.copy`, `zero_`)
+and host code still run on the unchanged data, so callers restore the state they care about
+afterwards (Go2Env saves and restores its state_dict). Loops that wait on device values
+(`wp.capture_while`) run their body once, and both branches of `wp.capture_if` run once.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+
+import warp as wp
+import warp._src.context as _wctx
+
+
+def launched_modules(fn: Callable[[], object]) -> list[tuple[_wctx.Module, _wctx.Device, int]]:
+    """Run fn() with Warp kernel launches recorded, not run; return the (module, device, block_dim)
+    triples they would load, in first-launch order."""
+    seen: dict[tuple[str, str, int], tuple] = {}
+
+    def record(
+        kernel,
+        dim=None,
+        inputs=(),
+        outputs=(),
+        adj_inputs=(),
+        adj_outputs=(),
+        device=None,
+        stream=None,
+        *args,
+        block_dim=None,
+        **kwargs,
+    ):
+        if math.prod(dim if isinstance(dim, Sequence) else (dim,)) == 0:
+            return  # an empty launch loads nothing
+        dev = stream.device if stream is not None else _wctx.runtime.get_device(device)
+        if kernel.is_generic:
+            # The launch adds the overload to the module (changing what it compiles): do the same.
+            kernel = kernel._add_normalized_overload(kernel.infer_argument_types([*inputs, *outputs]))
+        resolved = _wctx._resolve_launch_block_dim(dev, block_dim)
+        seen.setdefault((kernel.module.name, dev.alias, resolved), (kernel.module, dev, resolved))
+
+    def loop_once(condition, while_body, stream=None, **kwargs):
+        # The condition lives on the device and no kernel updates it here: one pass records the body.
+        while_body(**kwargs)
+
+    def both_branches(condition, on_true=None, on_false=None, stream=None, **kwargs):
+        for branch in (on_true, on_false):
+            if callable(branch):
+                branch(**kwargs)
+
+    # mujoco_warp and this project call wp.launch; wp.launch_tiled calls the context's launch.
+    saved = (wp.launch, _wctx.launch, wp.capture_while, wp.capture_if)
+    wp.launch = _wctx.launch = record
+    wp.capture_while, wp.capture_if = loop_once, both_branches
+    try:
+        fn()
+    finally:
+        wp.launch, _wctx.launch, wp.capture_while, wp.capture_if = saved
+    return list(seen.values())
+
+
+def compile_modules(entries: list[tuple], max_workers: int | None = None) -> float:
+    """Load (compile, or fetch from the kernel cache) every (module, device, block_dim) on a thread
+    pool; returns the wall seconds. max_workers None: one per CPU core."""
+    t0 = time.perf_counter()
+    workers = max_workers or os.cpu_count() or 1
+    if workers <= 1 or len(entries) <= 1:
+        for module, device, block_dim in entries:
+            module.load(device, block_dim)
+    else:
+        with ThreadPoolExecutor(max_workers=min(workers, len(entries))) as pool:
+            for future in [pool.submit(m.load, d, b) for m, d, b in entries]:
+                future.result()
+    return time.perf_counter() - t0

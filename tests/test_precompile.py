@@ -1,0 +1,73 @@
+"""gimwarp.precompile: the recording pass names the modules a function launches without running
+them, and an env built with parallel precompile steps exactly like one compiled lazily."""
+
+from typing import Any
+
+import numpy as np
+import torch
+import warp as wp
+
+from gimwarp import precompile
+from gimwarp.config import replace
+from gimwarp.env import Go2Env
+from tests.test_env import small_cfg
+
+
+@wp.kernel
+def _add_one(x: wp.array(dtype=float)):
+    i = wp.tid()
+    x[i] = x[i] + 1.0
+
+
+@wp.kernel
+def _scale_any(x: wp.array(dtype=Any), s: float):
+    i = wp.tid()
+    x[i] = x[i] * x.dtype(s)
+
+
+def test_recording_runs_no_kernel_and_names_every_module(device):
+    x = wp.zeros(4, dtype=float, device=device)
+    y = wp.ones(4, dtype=wp.float64, device=device)
+    flag = wp.ones(1, dtype=int, device=device)
+    calls = []
+
+    def body():
+        calls.append("body")
+        wp.launch(_add_one, dim=4, inputs=[x], device=device)
+
+    def fn():
+        wp.launch(_add_one, dim=0, inputs=[x], device=device)  # empty: loads nothing
+        wp.launch(_scale_any, dim=4, inputs=[y, 2.0], device=device)  # generic: adds an overload
+        # flag stays 1 since no kernel runs: a real loop would never end; the recording runs it once
+        wp.capture_while(flag, while_body=body)
+        wp.capture_if(flag, on_true=lambda: calls.append("true"), on_false=lambda: calls.append("false"))
+
+    entries = precompile.launched_modules(fn)
+    assert calls == ["body", "true", "false"]
+    assert np.all(x.numpy() == 0.0) and np.all(y.numpy() == 1.0)  # nothing ran
+    modules = {m.name for m, _, _ in entries}
+    assert modules == {_add_one.module.name}  # both kernels live in this test module
+    assert len(entries) == 1 and entries[0][1] == wp.get_device(device)
+    assert wp.launch is not None and wp.capture_while.__module__.startswith("warp")  # restored
+    precompile.compile_modules(entries, max_workers=2)
+    wp.launch(_scale_any, dim=4, inputs=[y, 2.0], device=device)
+    assert np.all(y.numpy() == 2.0)
+
+
+def _rollout(env: Go2Env, steps: int = 6) -> torch.Tensor:
+    gen = torch.Generator().manual_seed(0)
+    out = []
+    for _ in range(steps):
+        a = (torch.rand((env.num_envs, 12), generator=gen) * 2 - 1).to(env.device)
+        obs, reward, done, _ = env.step(a)
+        out.append(torch.cat([obs["policy"], obs["critic"], obs["gim"], reward[:, None], done[:, None]], 1))
+    return torch.stack(out).cpu()
+
+
+def test_env_with_parallel_precompile_steps_like_a_lazily_compiled_one(device):
+    lazy = Go2Env(replace(small_cfg(4), **{"sim.compile_workers": 1}), device=device)
+    eager = Go2Env(replace(small_cfg(4), **{"sim.compile_workers": 2}), device=device)
+    assert "precompile" not in lazy.startup_seconds
+    # the recorded set spans MuJoCo Warp's step and the project's kernels
+    assert eager.startup_seconds["precompile_modules"] > 30
+    assert torch.equal(_rollout(lazy), _rollout(eager))
