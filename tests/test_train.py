@@ -115,6 +115,7 @@ def test_time_limit_stops_after_the_iteration_that_passes_it(tmp_path):
         ({"overrides": ("env.sim.njmax=lots",)}, "--overrides"),
         ({"overrides": ("env.sim.njmax=8",)}, "sim.njmax"),  # parsed, then rejected by validate
         ({"overrides": ("env.termination.diverged_speed=-1",)}, "termination.diverged_speed"),
+        ({"overrides": ("env.sim.compile_workers=0",)}, "sim.compile_workers"),
     ],
 )
 def test_bad_flags_fail_before_any_work(tmp_path, kwargs, flag):
