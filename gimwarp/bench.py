@@ -55,6 +55,9 @@ class BenchConfig:
     """Contact slots per world (pooled over worlds); None: the config's. Measures the capacity's cost."""
     njmax: int | None = None
     """Constraint rows per world; None: the config's."""
+    compile_workers: int | None = None
+    """sim.compile_workers of every env built (1: Warp's lazy one-at-a-time compile); None: the
+    config's (parallel on CUDA). Compares start-up with and without the parallel precompile."""
     startup: bool = True
     """Also measure start-up with a cold and a warm kernel cache, in fresh processes."""
     startup_num_envs: int = 4096
@@ -97,12 +100,13 @@ def env_config(
     resolution: float | None = None,
     nconmax: int | None = None,
     njmax: int | None = None,
+    compile_workers: int | None = None,
 ) -> EnvConfig:
     cfg = EnvConfig(num_envs=num_envs)
     grid = cfg.terrain.grid
     if resolution is not None:
         grid = dataclasses.replace(grid, resolution=resolution)
-    sim = dataclasses.replace(cfg.sim, leg_collisions=leg_collisions)
+    sim = dataclasses.replace(cfg.sim, leg_collisions=leg_collisions, compile_workers=compile_workers)
     if nconmax is not None:
         sim = dataclasses.replace(sim, nconmax=nconmax)
     if njmax is not None:
@@ -142,10 +146,12 @@ def measure(
     resolution: float | None = None,
     nconmax: int | None = None,
     njmax: int | None = None,
+    compile_workers: int | None = None,
 ) -> dict:
     """One row of the table."""
     t0 = time.perf_counter()
-    env = Go2Env(env_config(num_envs, terrain, legs, resolution, nconmax, njmax), device=device)
+    cfg = env_config(num_envs, terrain, legs, resolution, nconmax, njmax, compile_workers)
+    env = Go2Env(cfg, device=device)
     build = time.perf_counter() - t0
     dev = env.wp_device
     t1 = time.perf_counter()
@@ -226,13 +232,16 @@ def measure(
     }
 
 
-def _startup_subprocess(num_envs: int, terrain: str, device: str, cache: str) -> dict:
+def _startup_subprocess(
+    num_envs: int, terrain: str, device: str, cache: str, compile_workers: int | None = None
+) -> dict:
     code = (
         "import json, time; t0 = time.perf_counter()\n"
         "import warp as wp; wp.config.quiet = True\n"
         "from gimwarp.bench import env_config\n"
         "from gimwarp.env import Go2Env\n"
-        f"env = Go2Env(env_config({num_envs}, {terrain!r}), device={device!r})\n"
+        f"cfg = env_config({num_envs}, {terrain!r}, compile_workers={compile_workers!r})\n"
+        f"env = Go2Env(cfg, device={device!r})\n"
         "t1 = time.perf_counter(); env.compile(); wp.synchronize_device(env.wp_device)\n"
         "t2 = time.perf_counter()\n"
         "print('STARTUP' + json.dumps({**env.startup_seconds, 'total': t2 - t0, 'first_step': t2 - t1}))\n"
@@ -263,6 +272,7 @@ def main(cfg: BenchConfig) -> list[dict]:
             cfg.resolution,
             cfg.nconmax,
             cfg.njmax,
+            cfg.compile_workers,
         )
         rows.append(row)
         print(
@@ -282,14 +292,15 @@ def main(cfg: BenchConfig) -> list[dict]:
     if cfg.startup:
         n = cfg.startup_num_envs if device.is_cuda else min(cfg.num_envs)
         with tempfile.TemporaryDirectory() as cache:
-            cold = _startup_subprocess(n, cfg.terrain, str(device), cache)
-            warm = _startup_subprocess(n, cfg.terrain, str(device), cache)
+            cold = _startup_subprocess(n, cfg.terrain, str(device), cache, cfg.compile_workers)
+            warm = _startup_subprocess(n, cfg.terrain, str(device), cache, cfg.compile_workers)
         result["startup"] = {"num_envs": n, "cold": cold, "warm": warm}
         for name, s in (("cold", cold), ("warm", warm)):
             print(
                 f"start-up ({name} kernel cache, num_envs {n}): {s['total']:.1f} s = imports + terrain "
-                f"{s['terrain']:.1f} s + model {s['model']:.1f} s + first step (JIT, capture) "
-                f"{s['first_step']:.1f} s"
+                f"{s['terrain']:.1f} s + model {s['model']:.1f} s + parallel compile "
+                f"{s.get('precompile', 0.0):.1f} s ({s.get('precompile_modules', 0)} modules, workers "
+                f"{cfg.compile_workers or 'default'}) + first step (JIT, capture) {s['first_step']:.1f} s"
             )
     if cfg.json_out:
         with open(cfg.json_out, "w") as f:

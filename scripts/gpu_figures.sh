@@ -1,8 +1,11 @@
 #!/usr/bin/env bash
 # The GPU figures NOTES.md reports, in two parts that each fit one 10-minute device call.
-# Usage on a CUDA machine: bash scripts/gpu_figures.sh OUT_DIR [1|2|all|short]
+# Usage on a CUDA machine: bash scripts/gpu_figures.sh OUT_DIR [1|2|3|all|short]
 #   part 1: env throughput vs raw physics, GIM update, Table IV learning times, per-kernel profile
 #   part 2: cost of leg collisions, heightfield resolution and MuJoCo Warp's capacities; graph-capture tests
+#   part 3: comparisons parts 1 and 2 left across runs, each in one call: cold start-up with the
+#           parallel precompile against Warp's lazy compile; default / 0.1 m / no legs at 4096 envs
+#   part 4: the GIM kernel against its previous form; Table IV over more iterations
 set -u
 out=${1:-gpu_figures}
 part=${2:-all}
@@ -22,6 +25,19 @@ if [ "$part" = short ]; then  # part 1 in about 5 minutes, for a session's last 
   run bench_env 150 python -m gimwarp.bench --device cuda --num-envs 4096 8192 16384 --steps 100 --no-startup --json-out "$out/bench_env.json"
   run bench_gim 50 python -m kernels.bench_gim --device cuda --physics-mjcf assets/go2/go2.xml --num-envs 4096 16384
   run bench_learning 110 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 1 --variants gimloco himloco himloco_tcn ppo --json-out "$out/bench_learning.json"
+fi
+if [ "$part" = 3 ]; then
+  # Start-up first: each runs in a fresh process with an empty kernel cache of its own.
+  run startup_parallel 200 python -m gimwarp.bench --device cuda --num-envs 256 --steps 5 --json-out "$out/startup_parallel.json"
+  run startup_lazy 200 python -m gimwarp.bench --device cuda --num-envs 256 --steps 5 --compile-workers 1 --json-out "$out/startup_lazy.json"
+  for v in default res01 nolegs; do
+    case $v in default) extra=();; res01) extra=(--resolution 0.1);; nolegs) extra=(--no-leg-collisions);; esac
+    run "bench3_$v" 200 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 300 --no-startup "${extra[@]}" --json-out "$out/bench3_$v.json"
+  done
+fi
+if [ "$part" = 4 ]; then
+  run bench_gim4 80 python -m kernels.bench_gim --device cuda --physics-mjcf assets/go2/go2.xml
+  run bench_learning4 300 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 6 --json-out "$out/bench_learning4.json"
 fi
 if [ "$part" = 2 ] || [ "$part" = all ]; then
   run bench_nolegs 60 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 200 --no-startup --no-leg-collisions --json-out "$out/bench_nolegs.json"
