@@ -367,6 +367,7 @@ def evaluate(
     if num_envs < 1 or trials < 1 or steps < 1:
         raise ValueError("num_envs, trials and steps must be >= 1")
     repeats = math.ceil(trials / num_envs)
+    commit = git_commit()  # of the code that runs, not of the tree when the tables are written
     loaded = [(*load_policy(p), None) for p in checkpoints]
     variants = [cfg.variant for _, cfg, _ in loaded]
     labels = _labels(list(checkpoints), variants)
@@ -429,7 +430,7 @@ def evaluate(
     settings = {
         "card": device_name(device),
         "device": device,
-        "commit": git_commit(),
+        "commit": commit,
         "date": datetime.datetime.now().isoformat(timespec="seconds"),
         "num_envs": num_envs,
         "trials": trials,
