@@ -3,9 +3,12 @@
     python -m kernels.bench_gim [--device cpu|cuda] [--num-envs 4096 16384 65536]
 
 Per rollout step, for each num_envs:
-- GIM update (one Warp launch; on CUDA timed inside a captured graph of --graph-steps updates, and
-  eagerly, to show the launch overhead), with the effective bandwidth of the bytes it must move;
-- stacking a 6-step history for an MLP (HIMloco's torch.cat of the (N, 6*45) buffer per step).
+- GIM update (one Warp launch, the kernel compiled for (dim, window); on CUDA timed inside a
+  captured graph of --graph-steps updates, and eagerly, to show the launch overhead), with the
+  effective bandwidth of the bytes it must move;
+- stacking a 6-step history for an MLP (HIMloco's torch.cat of the (N, 6*45) buffer per step);
+- with --compare-previous (default), the generic kernel (runtime dim and window, the previous
+  default) on an observer like it, timed the same way, and the default's speed-up over it.
 Per learning minibatch (PPO: 4096 envs * 24 steps / 4 minibatches by default), forward + backward:
 - a TCN encoder over a 50-step history (RMA-style adaptation module: per-step linear 45 -> 32,
   three 1-D convolutions, linear -> 19), which must be recomputed on every minibatch;
@@ -22,7 +25,7 @@ import time
 import torch
 import warp as wp
 
-from kernels.gim import GIMObserver
+from kernels.gim import GIMObserver, encode_window_per_channel
 
 NUM_CHANNELS = 45
 LATENT = 19  # HIMloco: 3 velocity + 16 latent
@@ -46,18 +49,39 @@ def _time(fn, device: wp.Device, iters: int, warmup: int = 3) -> float:
     return (time.perf_counter() - t0) / iters
 
 
-def bench_gim(num_envs: int, device: wp.Device, steps: int, dim: int, window: int) -> tuple[float, float]:
+def _time_update(update, device: wp.Device, steps: int) -> tuple[float, float]:
     """(seconds per update in a graph or loop, seconds per eager update)."""
-    ob = GIMObserver(num_envs, NUM_CHANNELS, dim=dim, window=window, device=device)
-    obs = torch.randn((num_envs, NUM_CHANNELS), device=wp.device_to_torch(device))
-    eager = _time(lambda: ob.update(obs), device, steps, warmup=10)
+    eager = _time(update, device, steps, warmup=10)
     if not device.is_cuda:
         return eager, eager
     with wp.ScopedCapture(device=device) as cap:
         for _ in range(steps):
-            ob.update(obs)
+            update()
     graph = _time(lambda: wp.capture_launch(cap.graph), device, 10) / steps
     return graph, eager
+
+
+def bench_gim(num_envs: int, device: wp.Device, steps: int, dim: int, window: int) -> tuple[float, float]:
+    """(seconds per update in a graph or loop, seconds per eager update)."""
+    ob = GIMObserver(num_envs, NUM_CHANNELS, dim=dim, window=window, device=device)
+    obs = torch.randn((num_envs, NUM_CHANNELS), device=wp.device_to_torch(device))
+    return _time_update(lambda: ob.update(obs), device, steps)
+
+
+def bench_gim_previous(
+    num_envs: int, device: wp.Device, steps: int, dim: int, window: int
+) -> tuple[float, float]:
+    """bench_gim for the generic kernel (runtime dim and window; the previous default), driven on
+    the device buffers of an observer like bench_gim's: same arrays, same bytes, same results."""
+    ob = GIMObserver(num_envs, NUM_CHANNELS, dim=dim, window=window, device=device)
+    obs = wp.from_torch(torch.randn((num_envs, NUM_CHANNELS), device=wp.device_to_torch(device)))
+
+    def update():
+        encode_window_per_channel(
+            obs, ob.weights, ob._reset_weights, ob._reset_fill, ob._ring, ob._ctrl, ob._state
+        )
+
+    return _time_update(update, device, steps)
 
 
 def bench_physics(mjcf: str, num_envs: int, device: wp.Device, steps: int) -> float:
@@ -154,6 +178,8 @@ class BenchGIMConfig:
     """GIM window T."""
     physics_mjcf: str | None = None
     """Also time raw mujoco_warp.step of this MJCF (e.g. assets/go2/go2.xml) per num_envs."""
+    compare_previous: bool = True
+    """Also time the generic GIM kernel (runtime dim and window), the previous default."""
 
 
 def main(args: BenchGIMConfig) -> None:
@@ -175,8 +201,10 @@ def main(args: BenchGIMConfig) -> None:
     if args.physics_mjcf:
         header += f" | {'physics step':>12} | {'GIM/physics':>11}"
     print(header)
+    current = {}
     for n in args.num_envs:
         gim, eager = bench_gim(n, device, args.graph_steps, args.dim, args.window)
+        current[n] = gim
         stack = bench_stack(n, device, args.graph_steps)
         gbs = n * NUM_CHANNELS * bytes_per / gim / 1e9
         row = f"{n:>9} | {gim * 1e6:>10.1f} | {eager * 1e6:>9.1f} | {gbs:>8.1f} | {stack * 1e6:>10.1f}"
@@ -188,6 +216,18 @@ def main(args: BenchGIMConfig) -> None:
         print(
             f"(GIM update: inside a CUDA graph of {args.graph_steps} updates; eager: one wp.launch per step)"
         )
+    if args.compare_previous:
+        # Rows labelled "previous", so that each num_envs still has one row starting with its number.
+        print()
+        print("GIM update with the generic kernel (previous default; runtime dim and window) (us)")
+        header = f"{'kernel':>9} | {'num_envs':>8} | {'GIM update':>10} | {'GIM eager':>9} | {'GIM GB/s':>8}"
+        print(header + " | speed-up")
+        for n in args.num_envs:
+            prev, eager = bench_gim_previous(n, device, args.graph_steps, args.dim, args.window)
+            gbs = n * NUM_CHANNELS * bytes_per / prev / 1e9
+            row = f"{'previous':>9} | {n:>8} | {prev * 1e6:>10.1f} | {eager * 1e6:>9.1f} | {gbs:>8.1f}"
+            print(row + f" | {prev / current[n]:>7.2f}x")
+        print("(speed-up: previous / current GIM update, same observer arrays and bytes)")
 
     torch.manual_seed(0)
     mb = args.minibatch

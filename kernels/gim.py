@@ -29,6 +29,7 @@ Resets (GIM.md section 4) are flagged by ``reset(mask)`` and applied by the next
 ``"zero"`` starts from an empty history (state ``B y_0``). A new observer starts as if reset.
 """
 
+import functools
 import math
 
 import numpy as np
@@ -36,8 +37,8 @@ import torch
 import warp as wp
 
 RESET_MODES = ("hold", "zero")
-# The update kernel keeps a per-thread 16-bit control word: the low 15 bits are the ring head, the
-# top bit is the pending-reset flag. Hence the window limit.
+# The window update keeps a 16-bit control word per (env, channel): the low 15 bits are the ring
+# head, the top bit is the pending-reset flag. Hence the window limit.
 MAX_WINDOW = 0x7FFF
 _RESET_BIT = wp.constant(0x8000)
 _HEAD_MASK = wp.constant(0x7FFF)
@@ -134,9 +135,8 @@ def encode_history_torch(history: torch.Tensor, W: torch.Tensor | np.ndarray) ->
 # --------------------------------------------------------------------------------------------------
 # Kernels
 #
-# Form chosen: the DIRECT window sum over a ring buffer of the last T-1 observations, one thread
-# per (env, channel). The kernel is bandwidth-bound (about one multiply-add per byte moved), so the
-# choice is by bytes per (env, channel) per step, float32, m = dim, T = window:
+# Form chosen: the DIRECT window sum over a ring buffer of the last T-1 observations. Bytes per
+# (env, channel) per step, float32, m = dim, T = window:
 #   direct + ring:      read o_t 4, T-1 old obs 4(T-1), control word 2;
 #                       write o_t into the ring 4, state 4m, control word 2       = 4T + 4m + 8
 #   direct + shift reg: no head, but moves the whole window each step:         = 8T + 4m - 4
@@ -151,18 +151,140 @@ def encode_history_torch(history: torch.Tensor, W: torch.Tensor | np.ndarray) ->
 # Window None has no window, so it is the plain recursion eta(t) = A eta(t-1) + B o_t in place on
 # the state (read 4m + 4 + 2, write 4m).
 #
-# Why a per-thread control word instead of one global step counter: a single launch cannot both
-# read and advance a shared counter without a race (late threads would see the new value), and a
-# second launch per update is not allowed. The word is 2 bytes against ~70 moved, and it also holds
-# the reset flag, which likewise must be cleared by the thread that consumes it.
+# Thread mapping: one thread per (env, channel), one launch per update. The thread owns its ring
+# column and its control word (head | reset bit), so it can read the T-1 old observations, overwrite
+# the oldest with o_t and advance the head in the same launch without racing any other thread; a
+# single global step counter could not be read and advanced by one launch that way. The word is
+# 2 bytes against ~70 moved, and it also holds the reset flag, which likewise must be cleared by the
+# thread that consumes it.
 #
-# dim, window and the reset mode are runtime arguments, not compile-time constants, so every
-# configuration shares one compiled module. The weight table (dim x window floats) is read by all
-# threads at the same address, which the L1 broadcasts.
+# Why a kernel per (dim, window): the generic kernel (_encode_window_per_channel, runtime dim and
+# window, kept as the reference) is instruction-bound: kernels/bench_gim.py measured 25.7 us on an
+# H100 at 4096 envs (516 GB/s effective, NOTES.md). Counted along its no-reset path in its sm_90
+# SASS (Warp 1.19 ahead-of-time build, NVRTC 13.4; m = 10, T = 6; nvdisasm, a script walking that
+# path's branches), a thread runs 1853 instructions: 60 multiply-adds, 112 loads (60 weights,
+# 50 ring values as each of the m outputs re-reads its T-1, obs, ctrl), 12 stores, and ~1670 of
+# index arithmetic and control: Warp's negative-index wrap and 64-bit stride products on every
+# access (~8-12 instructions each), the runtime loops, and the 2-D thread-index unravel.
+# _encode_window_for(dim, window) compiles the same arithmetic with dim and window as constants:
+# - the loops unroll: each ring value is read once, each age's slot computed once, and the weight
+#   table is read once per thread at constant offsets from one address (a one-element matrix view
+#   of ``weights``, so checkpoints that restore the array restore what the kernel uses);
+# - the launch is 1-D over i = env * C + c, and the kernel takes 1-D views of the same arrays (obs
+#   and ctrl (N*C,), ring (T-1, N*C), state (N*C,) m-vectors): no index unravel, one address per
+#   array, the m state stores at constant offsets from it, and i (and each slot) clamped
+#   non-negative so that the compiler can drop the negative-index wrap.
+# Same count: 258 instructions (67 loads: 60 weights, 5 ring, obs, ctrl; 60 multiply-adds;
+# 12 stores; 119 other), 7.2x fewer, ~38 registers. The weight loads are warp-uniform L1 hits but
+# still 60 load instructions; passing the table by value (constant bank) counted ~225 instructions
+# with 7 loads, at the price of the kernel no longer reading ``weights``.
+# Each thread stores its m values at a stride of m floats (40 B), so a warp's store instruction
+# touches 10 lines instead of 1; the warp's m stores together cover its 1280 contiguous bytes,
+# which leave L2 as full lines.
+#
+# The unrolled kernel is bit-identical to the generic one: the same operations in the same order
+# (W[j, 0] y, then + W[j, a] r_a for ages a = 1 .. T-1; the reset path alike) and, on the GPU, the
+# same roundings: the generic kernel's SASS has FMUL W[j, 0] y, then FFMA W r + acc per age; the
+# unrolled one, thanks to its ``zero`` argument, FFMA W[j, 0] y + (-0.0) (the same bits), then the
+# same FFMAs (checked for dim x window 1 x 1, 1 x 2, 10 x 6, 4 x 20, 45 x 22). Beyond the
+# unrolling bounds below (code size and registers grow as dim x window; MAX_WINDOW is 32767)
+# encode_window runs the generic kernel, still one launch.
+
+# Unrolling bounds of the window update (see above): dim and window each up to 64, and dim x window
+# up to 1024 (dim 10: window up to 64; dim 45: up to 22).
+MAX_UNROLLED_LOOP = 64
+MAX_UNROLLED_TERMS = 1024
+
+
+def unrolls(dim: int, window: int) -> bool:
+    """Whether encode_window runs a kernel compiled for (dim, window), not the generic one."""
+    return max(dim, window) <= MAX_UNROLLED_LOOP and dim * window <= MAX_UNROLLED_TERMS
+
+
+@functools.cache
+def _window_types(dim: int, window: int) -> tuple[type, type]:
+    """(column, table): the dim-vector of a channel's state and the (dim, window) weight table."""
+    column = wp.types.vector(length=dim, dtype=wp.float32)
+    return column, wp.types.matrix(shape=(dim, window), dtype=wp.float32)
+
+
+@functools.cache
+def _encode_window_for(dim: int, window: int) -> wp.Kernel:
+    """The window update compiled for one (dim, window): its own small Warp module (built once per
+    process, then served by the kernel cache). Closure constants make the loops unroll."""
+    nhist = window - 1
+    column, table = _window_types(dim, window)
+
+    def _encode_window(
+        # in
+        obs: wp.array(dtype=wp.float32),
+        weights: wp.array(dtype=table),
+        reset_weights: wp.array(dtype=column),
+        reset_fill: wp.float32,
+        zero: wp.float32,
+        # out
+        ring_out: wp.array2d(dtype=wp.float32),
+        ctrl_out: wp.array(dtype=wp.uint16),
+        state_out: wp.array(dtype=column),
+    ):
+        """One step for (env, channel) ``i = env * C + c``, on 1-D views of the observer arrays.
+
+        obs: (N*C,). weights: (1,), the (dim, window) table W[:, a] = A^a B. reset_weights: (1,),
+        the state per unit of y_0 on reset. ring_out: (max(T-1, 1), N*C), slot ``head - a``
+        (mod T-1) holds the observation of age a (slot ``head`` the oldest, age T-1).
+        ctrl_out: (N*C,) head | reset bit. state_out: (N*C,) m-vectors, i.e. state[env, c*m + j].
+        ring_out and ctrl_out are read-modify-write.
+        zero: -0.0, the sum's start. x + -0.0 is x, bit for bit, for every float32 x, but as a
+        runtime value the compiler cannot fold it away: the GPU compiler then rounds W[j, 0] y on
+        its own (fma(W, y, -0.0)) and fuses each later W[j, a] r_a into fma(W, r, acc), exactly
+        as in the generic kernel, whose first product is computed before its age loop. Without it
+        the compiler may fuse W[j, 0] y into the age-1 add instead (sm_90 SASS for dim 1, window 2:
+        fma(y, W0, W1 r1)), one rounding off the generic kernel.
+        """
+        i = wp.max(wp.tid(), 0)  # provably non-negative: no negative-index wrap on any access
+        y = obs[i]
+        word = int(ctrl_out[i])
+        head = word & _HEAD_MASK
+        if word & _RESET_BIT:
+            fill = y * reset_fill
+            for a in range(nhist):
+                ring_out[a, i] = fill
+            state_out[i] = reset_weights[0] * y
+        else:
+            W = weights[0]
+            acc = column()
+            for j in range(dim):
+                acc[j] = W[j, 0] * y + zero
+            slot = head
+            for a in range(1, window):
+                slot -= 1
+                if slot < 0:
+                    slot += nhist
+                # The clamp is a no-op that lets the compiler drop the negative-index wrap.
+                r = ring_out[wp.max(slot, 0), i]
+                for j in range(dim):
+                    acc[j] = acc[j] + W[j, a] * r
+            state_out[i] = acc
+        if nhist > 0:
+            # The oldest observation has just been used for the last time: o_t takes its slot.
+            ring_out[head, i] = y
+            head += 1
+            if head == nhist:
+                head = 0
+        ctrl_out[i] = wp.uint16(head)
+
+    return wp.kernel(
+        _encode_window,
+        name="_encode_window",  # the key the profiler reports; the module is named after its hash
+        module="unique",
+        module_options={"max_unroll": MAX_UNROLLED_LOOP},
+        enable_backward=False,
+        grid_stride=False,  # one thread per (env, channel): no grid-stride loop
+    )
 
 
 @wp.kernel
-def _encode_window(
+def _encode_window_per_channel(
     # in
     obs: wp.array2d(dtype=wp.float32),
     weights: wp.array2d(dtype=wp.float32),
@@ -175,12 +297,15 @@ def _encode_window(
     ctrl_out: wp.array2d(dtype=wp.uint16),
     state_out: wp.array2d(dtype=wp.float32),
 ):
-    """One step of the windowed encoding for env ``worldid``, channel ``c``.
+    """The generic window update (runtime dim and window): one step for env ``worldid``, channel ``c``.
 
+    The reference that _encode_window_for's kernels must match bit for bit (tests/test_gim.py), the
+    benchmark's comparison row, and the update for windows beyond the unrolling bounds.
     obs: (num_envs, C). weights: (dim, window), W[:, i] = A^i B. reset_weights: (dim,), the state
-    per unit of y_0 on reset. ring_out: (max(window - 1, 1), num_envs, C), read-modify-write; slot
-    ``head`` holds the oldest observation (age T-1), ``head - a`` (mod T-1) the one of age a.
-    ctrl_out: (num_envs, C) head | reset bit, read-modify-write. state_out: (num_envs, C * dim).
+    per unit of y_0 on reset. ring_out: (max(window - 1, 1), num_envs, C), slot ``head - a``
+    (mod T-1) holds the observation of age a; a flagged (env, channel) first gets every slot set
+    to ``reset_fill * y_0``. ctrl_out: (num_envs, C) head | reset bit. ring_out and ctrl_out are
+    read-modify-write. state_out: (num_envs, C * dim).
     """
     worldid, c = wp.tid()
     y = obs[worldid, c]
@@ -280,6 +405,61 @@ def _flag_reset_int(
 # Public launchers
 
 
+def _view(a: wp.array, dtype, shape: tuple[int, ...]) -> wp.array:
+    """The memory of contiguous ``a`` as another dtype and shape: no copy (``a`` must outlive it)."""
+    return wp.array(ptr=a.ptr, dtype=dtype, shape=shape, device=a.device)
+
+
+class _WindowLauncher:
+    """The window update for one set of observer arrays (shapes as GIMObserver documents): the
+    kernel for their (dim, window) and its zero-copy views of them, made once (each view costs a
+    few us of Python); each call is one launch. Beyond the unrolling bounds it runs the generic
+    kernel on the arrays themselves."""
+
+    def __init__(
+        self,
+        weights: wp.array,
+        reset_weights: wp.array,
+        reset_fill: float,
+        ring_out: wp.array,
+        ctrl_out: wp.array,
+        state_out: wp.array,
+    ):
+        dim, window = weights.shape
+        self.arrays = (weights, reset_weights, float(reset_fill), ring_out, ctrl_out, state_out)
+        self.kernel = _encode_window_for(dim, window) if unrolls(dim, window) else None
+        if self.kernel is not None:
+            column, table = _window_types(dim, window)
+            size = ctrl_out.size  # num_envs * num_channels
+            self.inputs = [
+                _view(weights, table, (1,)),
+                _view(reset_weights, column, (1,)),
+                float(reset_fill),
+                -0.0,  # the sum's start (see _encode_window)
+            ]
+            self.outputs = [
+                _view(ring_out, wp.float32, (ring_out.shape[0], size)),
+                _view(ctrl_out, wp.uint16, (size,)),
+                _view(state_out, column, (size,)),
+            ]
+        self._obs = self._obs_flat = None
+
+    def __call__(self, obs: wp.array) -> None:
+        """Advance every (env, channel) by one step with obs (num_envs, num_channels)."""
+        if self.kernel is None:
+            encode_window_per_channel(obs, *self.arrays)
+            return
+        if obs is not self._obs:  # GIMObserver passes the same wrapper while the buffer is the same
+            self._obs, self._obs_flat = obs, _view(obs, wp.float32, (obs.size,))
+        wp.launch(
+            self.kernel,
+            dim=obs.size,
+            inputs=[self._obs_flat, *self.inputs],
+            outputs=self.outputs,
+            device=obs.device,
+        )
+
+
 def encode_window(
     obs: wp.array,
     weights: wp.array,
@@ -289,10 +469,31 @@ def encode_window(
     ctrl_out: wp.array,
     state_out: wp.array,
 ) -> None:
-    """Advance the windowed GIM state of every (env, channel) by one step (one launch)."""
+    """Advance the windowed GIM state of every (env, channel) by one step (one launch).
+
+    The kernel compiled for (dim, window) where ``unrolls`` allows, else the generic one: same
+    results, bit for bit. Makes its views on every call; GIMObserver makes them once.
+    """
+    _WindowLauncher(weights, reset_weights, reset_fill, ring_out, ctrl_out, state_out)(obs)
+
+
+def encode_window_per_channel(
+    obs: wp.array,
+    weights: wp.array,
+    reset_weights: wp.array,
+    reset_fill: float,
+    ring_out: wp.array,
+    ctrl_out: wp.array,
+    state_out: wp.array,
+) -> None:
+    """encode_window with the generic kernel (runtime dim and window; one launch).
+
+    Same arguments and results, bit for bit; the reference for tests and the benchmark, and the
+    update for windows beyond the unrolling bounds.
+    """
     dim, window = weights.shape
     wp.launch(
-        _encode_window,
+        _encode_window_per_channel,
         dim=obs.shape,
         inputs=[obs, weights, reset_weights, float(reset_fill), dim, window],
         outputs=[ring_out, ctrl_out, state_out],
@@ -358,9 +559,16 @@ class GIMObserver:
 
     ``state`` is a zero-copy torch view (num_envs, num_channels * dim), channel-major, equal to
     eta_T after the last ``update`` (convention in the module docstring). ``update`` and ``reset``
-    are one launch each, never synchronise, and keep all per-step state in device arrays, so both
-    can be captured in a CUDA graph (capture with the obs / mask buffers you will reuse).
-    Treat ``state`` as read-only: for window None it is also the recursion's memory.
+    are one fixed launch each, never synchronise or allocate, and keep all per-step state in device
+    arrays, so both can be captured in a CUDA graph (capture with the obs / mask buffers you will
+    reuse). Treat ``state`` as read-only: for window None it is also the recursion's memory.
+
+    Its wp.array attributes are saved by name in env checkpoints: ``weights`` (dim, window),
+    ``_reset_weights`` (dim,), ``_ring`` (max(window - 1, 1), num_envs, num_channels), ``_ctrl``
+    (num_envs, num_channels) uint16, ``_state``, and ``A``, ``B`` for window None. Every window
+    kernel gives them the same step-by-step contents, so checkpoints load and continue identically
+    whichever kernel wrote them; the kernel's views of them live in ``_window``, which is not a
+    wp.array and so is not saved.
     """
 
     def __init__(
@@ -417,6 +625,11 @@ class GIMObserver:
             self._ctrl = wp.full(shape, _RESET_BIT, dtype=wp.uint16)
             self._state = wp.zeros((self.num_envs, self.num_channels * self.dim), dtype=wp.float32)
         self.state = wp.to_torch(self._state)
+        self._window = None
+        if self.window is not None:
+            self._window = _WindowLauncher(
+                self.weights, self._reset_weights, self._reset_fill, self._ring, self._ctrl, self._state
+            )
         self._obs_key = None
         self._obs_wp = None
 
@@ -439,9 +652,7 @@ class GIMObserver:
         if self.window is None:
             integrate_state(o, self.A, self.B, self._reset_weights, self._ctrl, self._state)
         else:
-            encode_window(
-                o, self.weights, self._reset_weights, self._reset_fill, self._ring, self._ctrl, self._state
-            )
+            self._window(o)
         return self.state
 
     def reset(self, mask) -> None:

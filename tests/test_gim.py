@@ -1,4 +1,5 @@
-"""GIM observer: matrices against scipy, kernel against float64 numpy references (both forms).
+"""GIM observer: matrices against scipy, kernel against float64 numpy references (both forms), the
+window kernels compiled for (dim, window) against the generic kernel (bit for bit).
 
 Float32 tolerance used throughout (u = 2^-24, unit roundoff): for a window T the kernel computes a
 T-term dot product with float32 weights, so |state - ref| <= (T + 2) u * (|W| |y|) elementwise,
@@ -13,7 +14,19 @@ import scipy.linalg as sl
 import torch
 import warp as wp
 
-from kernels.gim import GIMObserver, encode_history_torch, gim_matrices, window_weights
+from kernels.gim import (
+    MAX_UNROLLED_LOOP,
+    MAX_UNROLLED_TERMS,
+    MAX_WINDOW,
+    GIMObserver,
+    _encode_window_for,
+    encode_history_torch,
+    encode_window,
+    encode_window_per_channel,
+    gim_matrices,
+    unrolls,
+    window_weights,
+)
 
 U32 = 2.0**-24
 DIMS = (1, 4, 10, 45)
@@ -318,6 +331,176 @@ def test_state_is_zero_copy(device):
     assert not torch.equal(view, first)  # the same view sees the new values
     assert ob.state.data_ptr() == view.data_ptr()
     np.testing.assert_array_equal(view.cpu().numpy(), ob._state.numpy())
+
+
+# ------------------------------------------------------------------------------------------------
+# Window kernels: compiled for (dim, window), against the generic kernel
+
+
+def _step_per_channel(ob: GIMObserver, obs: torch.Tensor) -> None:
+    encode_window_per_channel(
+        ob._wrap_obs(obs), ob.weights, ob._reset_weights, ob._reset_fill, ob._ring, ob._ctrl, ob._state
+    )
+
+
+def _step_launcher(ob: GIMObserver, obs: torch.Tensor) -> None:
+    # The public launcher, which makes its views on every call.
+    encode_window(
+        ob._wrap_obs(obs), ob.weights, ob._reset_weights, ob._reset_fill, ob._ring, ob._ctrl, ob._state
+    )
+
+
+def _bits(a: wp.array) -> np.ndarray:
+    """The array's bytes: equality of these is bit for bit (signed zeros and NaN payloads too)."""
+    return a.numpy().view(np.uint8)
+
+
+def _compare_with_generic(device, num_envs, dim, window, mode, steps, channels=5):
+    """Run the observer, encode_window and the generic kernel side by side on random obs and
+    resets (all envs at once half-way, random envs right after, some restarted twice in a row, and
+    at random steps), checking the saved arrays bit for bit after every step."""
+    rng = np.random.default_rng(100 * window + 10 * dim + num_envs)
+    ys = _random_obs(rng, steps, num_envs, channels)
+    kw = {"dim": dim, "window": window, "device": device, "reset_mode": mode}
+    new, launcher, ref = (GIMObserver(num_envs, channels, **kw) for _ in range(3))
+    tdev = wp.device_to_torch(new.device)
+    buf = torch.zeros((num_envs, channels), device=tdev)
+    for t in range(steps):
+        if t == steps // 2:
+            mask = np.ones(num_envs, dtype=bool)
+        elif t == steps // 2 + 1 or (t > 0 and rng.random() < 0.4):
+            mask = rng.random(num_envs) < 0.3
+        else:
+            mask = None
+        if mask is not None:
+            for ob in (new, launcher, ref):
+                ob.reset(torch.from_numpy(mask).to(tdev))
+        buf.copy_(torch.from_numpy(ys[t]))
+        new.update(buf)
+        _step_launcher(launcher, buf)
+        _step_per_channel(ref, buf)
+        for name in ("_state", "_ring", "_ctrl"):
+            expected = _bits(getattr(ref, name))
+            assert np.array_equal(_bits(getattr(new, name)), expected), (name, t)
+            assert np.array_equal(_bits(getattr(launcher, name)), expected), (name, t)
+    return ys, new
+
+
+@pytest.mark.parametrize("num_envs", [1, 3, 8, 21])
+@pytest.mark.parametrize("dim", [1, 4, 10])
+@pytest.mark.parametrize("window", [1, 2, 6, 20])
+@pytest.mark.parametrize("mode", ["hold", "zero"])
+def test_update_matches_generic_kernel_bit_for_bit(device, num_envs, dim, window, mode):
+    assert unrolls(dim, window)
+    _compare_with_generic(device, num_envs, dim, window, mode, steps=2 * window + 12)
+
+
+@pytest.mark.parametrize(
+    ("dim", "window", "unrolled"),
+    [
+        (2, MAX_UNROLLED_LOOP, True),  # the longest unrolled window
+        (2, MAX_UNROLLED_LOOP + 1, False),  # one past it: generic
+        (MAX_UNROLLED_LOOP + 1, 1, False),  # dim past the loop bound: generic
+        (45, MAX_UNROLLED_TERMS // 45, True),  # the largest unrolled dim-45 table (window 22)
+        (45, MAX_UNROLLED_TERMS // 45 + 1, False),  # one past it: generic
+    ],
+)
+def test_unrolling_bounds_and_fallback(device, dim, window, unrolled):
+    """Each side of the unrolling bounds: bit for bit against the generic kernel, float64 reference."""
+    assert unrolls(dim, window) == unrolled
+    ys, ob = _compare_with_generic(device, 3, dim, window, "hold", steps=window + 4, channels=2)
+    assert (ob._window.kernel is not None) == unrolled
+    # Compare with float64 from a fresh start (the helper's run has resets).
+    _, states = run_observer(ys, device, dim=dim, window=window)
+    _, _, A, B = gim_matrices(dim, -0.3, 1.0)
+    y64 = ys.astype(np.float64)
+    size = term_size(y64, A, B, window)
+    assert np.all(np.abs(states - reference_direct(y64, A, B, window)) <= tolerance(window, dim) * size)
+
+
+def test_max_window(device):
+    """MAX_WINDOW runs (generic kernel); the impulse leaves the window after exactly T updates."""
+    with pytest.raises(ValueError, match="window"):
+        GIMObserver(2, 3, window=MAX_WINDOW + 1, device=device)
+    ob = GIMObserver(1, 2, dim=1, window=MAX_WINDOW, device=device, reset_mode="zero")
+    assert ob._ring.shape == (MAX_WINDOW - 1, 1, 2) and ob._window.kernel is None
+    W = window_weights(*gim_matrices(1, -0.3, 1.0)[2:], 3)
+    impulse = torch.tensor([[1.0, 0.0]], device=wp.device_to_torch(ob.device))
+    for k, obs in enumerate((impulse, 0 * impulse, 0 * impulse)):
+        ob.update(obs)
+        np.testing.assert_allclose(ob.state.cpu().numpy(), [[W[0, k], 0.0]], rtol=1e-6)
+    assert int(ob._ctrl.numpy()[0, 0]) == 3  # the head, advanced once per update
+
+
+def test_kernels_are_compiled_once_per_dim_and_window(device):
+    """Observers of one (dim, window) share one kernel and module; another (dim, window) has its own."""
+    a = GIMObserver(2, 3, dim=4, window=6, device=device)
+    b = GIMObserver(5, 7, dim=4, window=6, device=device, reset_mode="zero")
+    c = GIMObserver(2, 3, dim=4, window=5, device=device)
+    assert a._window.kernel is b._window.kernel is _encode_window_for(4, 6)
+    assert a._window.kernel.module is b._window.kernel.module
+    assert c._window.kernel.module is not a._window.kernel.module
+    assert a._window.kernel.key == c._window.kernel.key == "_encode_window"  # as the profiler lists it
+
+
+def test_checkpointed_arrays_are_unchanged(device):
+    """Env checkpoints save an observer's wp.array attributes by name: the kernel's views must not
+    add any (the names and shapes the previous kernels gave them)."""
+    for window, names in (
+        (6, {"weights", "_reset_weights", "_ring", "_ctrl", "_state"}),
+        (None, {"A", "B", "_reset_weights", "_ctrl", "_state"}),
+    ):
+        ob = GIMObserver(4, 3, dim=5, window=window, device=device)
+        ob.update(torch.zeros((4, 3), device=wp.device_to_torch(ob.device)))
+        arrays = {k: v.shape for k, v in vars(ob).items() if isinstance(v, wp.array)}
+        assert set(arrays) == names | {"_obs_wp"}  # _obs_wp: the caller's obs buffer, wrapped
+        assert arrays["_state"] == (4, 15) and arrays["_ctrl"] == (4, 3)
+        if window is not None:
+            assert arrays["weights"] == (5, 6) and arrays["_ring"] == (5, 4, 3)
+
+
+@pytest.mark.parametrize(
+    ("window", "kernel"),
+    [
+        (6, "_encode_window"),
+        (None, "_integrate_state"),
+        (MAX_UNROLLED_LOOP + 1, "_encode_window_per_channel"),
+    ],
+)
+def test_update_is_one_fixed_launch_and_allocation_free(device, monkeypatch, window, kernel):
+    """Graph capture needs every update to make the same launch on the same device buffers, with
+    no allocation and no host synchronisation (the real capture is in gpu_tests/); issue 4 asks for
+    one launch per update."""
+    n, c = 19, 5
+    ob = GIMObserver(n, c, dim=4, window=window, device=device)
+    obs = torch.randn((n, c), device=wp.device_to_torch(ob.device))
+    ob.update(obs)  # the first call wraps the caller's buffer
+    launches = []
+    real_launch = wp.launch
+
+    def record(kernel, dim, inputs=(), outputs=(), device=None, **kwargs):
+        args = [*inputs, *outputs]
+        arrays = tuple(a.ptr for a in args if isinstance(a, wp.array))
+        scalars = tuple(a for a in args if not isinstance(a, wp.array))
+        launches.append((kernel.key, tuple(np.atleast_1d(dim)), arrays, scalars))
+        return real_launch(kernel, dim=dim, inputs=inputs, outputs=outputs, device=device, **kwargs)
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("GIMObserver.update allocated or synchronised")
+
+    monkeypatch.setattr(wp, "launch", record)
+    for name in ("empty", "zeros", "full", "clone", "copy", "from_torch", "synchronize"):
+        monkeypatch.setattr(wp, name, forbidden)
+    monkeypatch.setattr(wp, "synchronize_device", forbidden)
+    monkeypatch.setattr(wp.array, "numpy", forbidden)
+    ob.update(obs)
+    ob.update(obs)
+    assert [launch[0] for launch in launches] == [kernel, kernel]
+    assert launches[0] == launches[1]
+    assert launches[0][1] == ((n * c,) if kernel == "_encode_window" else (n, c))  # thread per (env, channel)
+    owned = [v for v in vars(ob).values() if isinstance(v, wp.array)]  # what checkpoints save
+    buffers = {obs.data_ptr()} | {a.ptr for a in owned}
+    assert set(launches[0][2]) <= buffers
 
 
 # ------------------------------------------------------------------------------------------------
