@@ -32,9 +32,10 @@ class SimConfig:
     compile_workers: int | None = None
     """Threads that compile the Warp modules of the first reset and step in parallel when the env
     is built (gimwarp.precompile); 1: Warp's own one-at-a-time compile at each module's first
-    launch. None: one per CPU core for a CUDA device (NVRTC), 1 for Warp's CPU device (on the
-    2-core machine two threads gained nothing: 63 s against 45 s of build + first step, cold
-    cache, with a second process busy). Matters only with a cold kernel cache."""
+    launch. None: one per CPU core for a CUDA device (NVRTC), 1 for Warp's CPU device. On the 2-core
+    CPU, two threads cut a cold start-up from 46.8 to 32.9 s (`python -m gimwarp.bench --device cpu
+    --num-envs 4 --compile-workers 1|2`), but with a warm cache the recording pass costs ~0.4 s per
+    env built, which the test suite's many small envs would pay for nothing."""
 
 
 @dataclass
