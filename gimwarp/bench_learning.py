@@ -36,6 +36,9 @@ class BenchLearningConfig:
     """Variants to measure."""
     terrain: str = "grid"
     """"grid" or "flat"."""
+    device_lr: bool = True
+    """GIMPPO's sync-free update; False: rsl-rl's own update loop (4 host reads per minibatch),
+    to measure what the sync-free one saves."""
     json_out: str | None = None
     """Also write the table as JSON."""
 
@@ -57,6 +60,7 @@ def measure_variant(variant: str, cfg: BenchLearningConfig) -> dict:
     device = torch.device(env.device)
     rcfg = rsl_rl_config(tcfg)
     rcfg["multi_gpu"] = None
+    rcfg["algorithm"]["device_lr"] = cfg.device_lr
     alg_class, _ = resolve_class(rcfg["algorithm"])
     alg = alg_class.construct_algorithm(env.get_observations(), env, rcfg, str(device))
     alg.train_mode()
@@ -96,7 +100,8 @@ def main(cfg: BenchLearningConfig) -> list[dict]:
     name = torch.cuda.get_device_name(device.ordinal) if device.is_cuda else "CPU"
     print(
         f"gimwarp.bench_learning  device {name}  num_envs {cfg.num_envs}  steps/env {cfg.num_steps_per_env}  "
-        f"timed iterations {cfg.iterations}  torch {torch.__version__}"
+        f"timed iterations {cfg.iterations}  torch {torch.__version__}  "
+        f"update {'sync-free (GIMPPO)' if cfg.device_lr else 'rsl-rl loop'}"
     )
     rows = []
     for variant in cfg.variants:

@@ -10,6 +10,14 @@ Two changes to rsl-rl's PPO, both by extension (no fork):
 - The estimator. When the actor has one (gimwarp.models.GIMActor), it is trained once per PPO
   minibatch with its own Adam at the current PPO learning rate (velocity MSE + swapped prediction),
   gradient-norm clip 10; its losses and the velocity-estimation error are logged.
+- No host reads inside the update. rsl-rl's PPO.update reads the device four times per minibatch
+  (the adaptive-KL comparison, three loss `.item()`s): 80 waits per iteration, each draining the
+  GPU queue, so the CPU's launch time and the GPU's work add up. Here the learning rate is a
+  float64 device tensor that fused Adam reads in place, the KL schedule is a `torch.where` on it,
+  and the losses are summed on the device and read once at the end. The arithmetic is rsl-rl's
+  (the same comparisons, bounds and factors in float64); fused Adam rounds differently from the
+  foreach Adam in the last bits (tests/test_models.py compares the two updates). Recurrent models,
+  RND, symmetry and optimisers other than Adam/AdamW keep rsl-rl's own update.
 """
 
 from __future__ import annotations
@@ -25,15 +33,35 @@ from tensordict import TensorDict
 class GIMPPO(PPO):
     """rsl-rl PPO + the estimator update (HIMloco's recipe), for gimwarp's env."""
 
-    def __init__(self, actor, critic, storage, estimator_max_grad_norm: float = 10.0, **kwargs):
+    def __init__(
+        self, actor, critic, storage, estimator_max_grad_norm: float = 10.0, device_lr: bool = True, **kwargs
+    ):
         super().__init__(actor, critic, storage, **kwargs)
         self.estimator = getattr(self._raw_actor, "estimator", None)
         self.estimator_max_grad_norm = estimator_max_grad_norm
+        opt_class = type(self.optimizer)
+        # device_lr False keeps rsl-rl's own update loop (kept to compare the two).
+        self.device_lr = (
+            device_lr
+            and opt_class in (torch.optim.Adam, torch.optim.AdamW)
+            and not (self.rnd or self.symmetry or self.actor.is_recurrent or self.critic.is_recurrent)
+        )
+        # The learning rate the optimisers read: a device tensor on the sync-free path (fused Adam
+        # takes it in place), rsl-rl's float otherwise. self.learning_rate mirrors it after updates.
+        self._lr = (
+            torch.tensor(float(self.learning_rate), dtype=torch.float64, device=self.device)
+            if self.device_lr
+            else self.learning_rate
+        )
+        fused = {"fused": True} if self.device_lr else {}
         if self.estimator is not None:
             # PPO's optimiser gets the policy's parameters only: the estimator has its own Adam.
             params = itertools.chain(self._raw_actor.policy_parameters(), self._raw_critic.parameters())
-            self.optimizer = type(self.optimizer)(params, lr=self.learning_rate)
-            self.estimator_optimizer = torch.optim.Adam(self.estimator.parameters(), lr=self.learning_rate)
+            self.optimizer = opt_class(params, lr=self._lr, **fused)
+            self.estimator_optimizer = torch.optim.Adam(self.estimator.parameters(), lr=self._lr, **fused)
+        elif self.device_lr:
+            params = list(dict.fromkeys(itertools.chain(self.actor.parameters(), self.critic.parameters())))
+            self.optimizer = opt_class(params, lr=self._lr, **fused)
 
     def act(self, obs: TensorDict) -> torch.Tensor:
         return super().act(obs.clone())
@@ -45,6 +73,8 @@ class GIMPPO(PPO):
         super().process_env_step(obs, rewards, dones, extras)
 
     def update(self) -> dict[str, float]:
+        if self.device_lr:
+            return self._update_on_device()
         if self.estimator is None:
             return super().update()
         sums: dict[str, torch.Tensor | float] = {
@@ -73,9 +103,100 @@ class GIMPPO(PPO):
         loss_dict.update({k: float(v) / max(count, 1) for k, v in sums.items()})
         return loss_dict
 
+    def _adapt_learning_rate(self, kl_mean: torch.Tensor) -> None:
+        """rsl-rl's adaptive schedule (divide by 1.5 above 2 x desired KL, multiply below half of
+        it, within [1e-5, 1e-2]) on the device tensor, without reading it."""
+        lr = self._lr
+        lower = torch.clamp(lr / 1.5, min=1e-5)
+        higher = torch.clamp(lr * 1.5, max=1e-2)
+        up = (kl_mean < self.desired_kl / 2.0) & (kl_mean > 0.0)
+        lr.copy_(torch.where(kl_mean > self.desired_kl * 2.0, lower, torch.where(up, higher, lr)))
+
+    def _update_on_device(self) -> dict[str, float]:
+        """The PPO epochs of rsl-rl's update (non-recurrent, no RND / symmetry), with the
+        estimator step first on every minibatch, and no host read until the end."""
+        zero = torch.zeros((), device=self.device)
+        sums = {k: zero.clone() for k in ("value", "surrogate", "entropy")}
+        if self.estimator is not None:
+            sums.update(
+                {k: zero.clone() for k in ("estimator_velocity", "estimator_swap", "velocity_error_mps")}
+            )
+        count = 0
+        for batch in self.storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs):
+            if self.estimator is not None:
+                for key, value in self._update_estimator(batch.observations).items():
+                    sums[key] += value
+            if self.normalize_advantage_per_mini_batch and batch.advantages.numel() > 1:
+                with torch.no_grad():
+                    batch.advantages = (batch.advantages - batch.advantages.mean()) / (
+                        batch.advantages.std() + 1e-8
+                    )
+            with torch.amp.autocast(
+                device_type=torch.device(self.device).type,
+                enabled=self.use_mixed_precision,
+                dtype=torch.bfloat16,
+            ):
+                self.actor(
+                    batch.observations,
+                    masks=batch.masks,
+                    hidden_state=batch.hidden_states[0],
+                    stochastic_output=True,
+                )
+                log_prob = self.actor.get_output_log_prob(batch.actions)
+                values = self.critic(
+                    batch.observations, masks=batch.masks, hidden_state=batch.hidden_states[1]
+                )
+                entropy = self.actor.output_entropy
+                if self.desired_kl is not None and self.schedule == "adaptive":
+                    with torch.no_grad():
+                        kl = self.actor.get_kl_divergence(
+                            batch.old_distribution_params, self.actor.output_distribution_params
+                        )
+                        kl_mean = torch.mean(kl)
+                        if self.is_multi_gpu:
+                            torch.distributed.all_reduce(kl_mean, op=torch.distributed.ReduceOp.SUM)
+                            kl_mean /= self.gpu_world_size
+                        if self.gpu_global_rank == 0:
+                            self._adapt_learning_rate(kl_mean)
+                        if self.is_multi_gpu:
+                            torch.distributed.broadcast(self._lr, src=0)
+                advantages = batch.advantages.squeeze(-1)
+                ratio = torch.exp(log_prob - batch.old_actions_log_prob.squeeze(-1))
+                clipped = torch.clamp(ratio, 1.0 - self.clip_param, 1.0 + self.clip_param)
+                surrogate_loss = torch.max(-advantages * ratio, -advantages * clipped).mean()
+                if self.use_clipped_value_loss:
+                    value_clipped = batch.values + (values - batch.values).clamp(
+                        -self.clip_param, self.clip_param
+                    )
+                    value_loss = torch.max(
+                        (values - batch.returns).pow(2), (value_clipped - batch.returns).pow(2)
+                    ).mean()
+                else:
+                    value_loss = (batch.returns - values).pow(2).mean()
+                entropy_mean = entropy.mean()
+                loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy_mean
+            self.optimizer.zero_grad()
+            loss.backward()
+            if self.is_multi_gpu:
+                self.reduce_parameters()
+            torch.nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
+            torch.nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
+            self.optimizer.step()
+            sums["value"] += value_loss.detach()
+            sums["surrogate"] += surrogate_loss.detach()
+            sums["entropy"] += entropy_mean.detach()
+            count += 1
+        obs = self.storage.observations.flatten(0, 1)
+        self.actor.update_normalization(obs)
+        self.critic.update_normalization(obs)
+        self.storage.clear()
+        self.learning_rate = float(self._lr)  # the one host read, for the runner's log
+        return {k: float(v) / max(count, 1) for k, v in sums.items()}
+
     def _update_estimator(self, obs: TensorDict) -> dict[str, torch.Tensor]:
         for group in self.estimator_optimizer.param_groups:
-            group["lr"] = self.learning_rate
+            # rsl-rl's loop adapts the float self.learning_rate; the sync-free one the tensor in place
+            group["lr"] = self._lr if self.device_lr else self.learning_rate
         losses = self.estimator.loss(self._raw_actor.estimator_source(obs), obs["estimator_target"])
         self.estimator_optimizer.zero_grad()
         losses["total"].backward()
@@ -105,4 +226,13 @@ class GIMPPO(PPO):
         if self.estimator is not None and "estimator_optimizer_state_dict" in loaded_dict:
             if load_cfg is None or load_cfg.get("optimizer"):
                 self.estimator_optimizer.load_state_dict(loaded_dict["estimator_optimizer_state_dict"])
+        if self.device_lr:
+            # A loaded state dict brings its own lr (a float from older checkpoints, else a copy of
+            # the tensor): carry the value into the one tensor every param group must share.
+            self._lr.fill_(float(self.optimizer.param_groups[0]["lr"]))
+            self.learning_rate = float(self._lr)
+            optimizers = [self.optimizer] + ([self.estimator_optimizer] if self.estimator is not None else [])
+            for opt in optimizers:
+                for group in opt.param_groups:
+                    group["lr"] = self._lr
         return result

@@ -5,7 +5,8 @@
 #   part 2: cost of leg collisions, heightfield resolution and MuJoCo Warp's capacities; graph-capture tests
 #   part 3: comparisons parts 1 and 2 left across runs, each in one call: cold start-up with the
 #           parallel precompile against Warp's lazy compile; default / 0.1 m / no legs at 4096 envs
-#   part 4: the GIM kernel against its previous form; Table IV over more iterations
+#   part 4: the GIM kernel against its previous form; Table IV over more iterations, with GIMPPO's
+#           sync-free update and with rsl-rl's loop
 set -u
 out=${1:-gpu_figures}
 part=${2:-all}
@@ -37,7 +38,8 @@ if [ "$part" = 3 ]; then
 fi
 if [ "$part" = 4 ]; then
   run bench_gim4 80 python -m kernels.bench_gim --device cuda --physics-mjcf assets/go2/go2.xml
-  run bench_learning4 300 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 6 --json-out "$out/bench_learning4.json"
+  run bench_learning4 200 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 5 --json-out "$out/bench_learning4.json"
+  run bench_learning4_rslrl 200 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 5 --variants gimloco himloco ppo --no-device-lr --json-out "$out/bench_learning4_rslrl.json"
 fi
 if [ "$part" = 2 ] || [ "$part" = all ]; then
   run bench_nolegs 60 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 200 --no-startup --no-leg-collisions --json-out "$out/bench_nolegs.json"

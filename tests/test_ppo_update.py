@@ -1,0 +1,98 @@
+"""GIMPPO's sync-free update against rsl-rl's own update loop, from the same start."""
+
+import pytest
+import torch
+from rsl_rl.models import MLPModel
+from rsl_rl.storage import RolloutStorage
+
+from gimwarp.ppo import GIMPPO
+from tests.test_models import GAUSSIAN, NUM_ACTIONS, N, fake_obs, make_actor
+
+STEPS = 4
+
+
+def _train(variant: str | None, device_lr: bool, iterations: int = 4, fused_reference: bool = True):
+    """(per-iteration loss dicts, learning rates, final parameters, algorithm) of a few PPO
+    iterations on random rollouts; variant None: a plain MLP actor (the ppo variant). With
+    fused_reference, rsl-rl's loop (device_lr False) gets fused Adam too, so that the two loops can
+    be compared bit for bit."""
+    torch.manual_seed(0)
+    if variant is None:
+        obs = fake_obs()
+        actor = MLPModel(
+            obs, {"actor": ["policy"]}, "actor", NUM_ACTIONS, (64, 64), distribution_cfg=GAUSSIAN
+        )
+    else:
+        actor, obs = make_actor(variant)
+    critic = MLPModel(obs, {"critic": ["critic"]}, "critic", 1, hidden_dims=(64, 64))
+    storage = RolloutStorage("rl", N, STEPS, obs, [NUM_ACTIONS], "cpu")
+    ppo = GIMPPO(
+        actor,
+        critic,
+        storage,
+        num_learning_epochs=2,
+        num_mini_batches=2,
+        learning_rate=1e-3,
+        schedule="adaptive",
+        desired_kl=0.01,
+        device_lr=device_lr,
+    )
+    assert ppo.device_lr == device_lr
+    if not device_lr and fused_reference:
+        ppo.optimizer = torch.optim.Adam(ppo.optimizer.param_groups[0]["params"], lr=1e-3, fused=True)
+        if ppo.estimator is not None:
+            ppo.estimator_optimizer = torch.optim.Adam(ppo.estimator.parameters(), lr=1e-3, fused=True)
+    gen = torch.Generator().manual_seed(1)
+    torch.manual_seed(2)
+    losses, lrs = [], []
+    for it in range(iterations):
+        for step in range(STEPS):
+            ppo.act(obs.clone())
+            obs = fake_obs(variant or "gimloco", seed=100 * it + step + 1)
+            ppo.process_env_step(obs, torch.randn(N, generator=gen), torch.zeros(N, dtype=torch.long), {})
+        ppo.compute_returns(obs)
+        losses.append(ppo.update())
+        lrs.append(ppo.learning_rate)
+    params = torch.cat([p.detach().flatten() for p in [*actor.parameters(), *critic.parameters()]])
+    return losses, lrs, params, ppo
+
+
+@pytest.mark.parametrize("variant", ["gimloco", "himloco", None])
+def test_device_update_is_rsl_rl_update_bit_for_bit(variant):
+    """Same optimiser arithmetic (fused Adam) on both sides: the sync-free loop gives rsl-rl's
+    learning rates and parameters exactly, and its logged losses to float32 summation."""
+    ref_losses, ref_lrs, ref_params, _ = _train(variant, device_lr=False)
+    losses, lrs, params, ppo = _train(variant, device_lr=True)
+    assert lrs == ref_lrs and any(lr != 1e-3 for lr in lrs), lrs  # the schedule moved
+    assert isinstance(ppo.optimizer.param_groups[0]["lr"], torch.Tensor)
+    assert torch.equal(params, ref_params)
+    # rsl-rl sums the minibatch losses as Python floats, this loop as float32 tensors on the device
+    for ref, got in zip(ref_losses, losses, strict=True):
+        assert got.keys() == ref.keys()
+        for k in ref:
+            assert got[k] == pytest.approx(ref[k], rel=1e-6, abs=1e-9), k
+
+
+def test_device_update_is_close_to_stock_rsl_rl():
+    """Against rsl-rl exactly as shipped (foreach Adam): equal up to Adam's rounding."""
+    ref_losses, ref_lrs, ref_params, _ = _train("gimloco", device_lr=False, fused_reference=False)
+    losses, lrs, params, _ = _train("gimloco", device_lr=True)
+    assert lrs == ref_lrs
+    torch.testing.assert_close(params, ref_params, rtol=1e-3, atol=1e-4)
+    for k in ref_losses[-1]:
+        assert losses[-1][k] == pytest.approx(ref_losses[-1][k], rel=1e-4, abs=1e-6), k
+
+
+def test_learning_rate_survives_save_and_load():
+    _, lrs, _, ppo = _train("gimloco", device_lr=True, iterations=2)
+    saved = ppo.save()
+    _, _, _, other = _train("gimloco", device_lr=True, iterations=0)
+    assert other.learning_rate == 1e-3
+    other.load(saved, None, strict=True)
+    assert other.learning_rate == lrs[-1]
+    groups = other.optimizer.param_groups + other.estimator_optimizer.param_groups
+    assert all(g["lr"] is other._lr for g in groups)  # one tensor the schedule updates in place
+    # an older checkpoint stored a float learning rate
+    saved["optimizer_state_dict"]["param_groups"][0]["lr"] = 5e-4
+    other.load(saved, None, strict=True)
+    assert other.learning_rate == 5e-4 and all(g["lr"] is other._lr for g in groups)
