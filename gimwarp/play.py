@@ -156,43 +156,10 @@ def _install_backend(backend: str) -> None:
 # Frames
 
 
-def clear_elevation(
-    ground,
-    lookat: np.ndarray,
-    distance: float,
-    azimuth: float,
-    elevation: float,
-    clearance: float = 0.3,
-    steepest: float = -85.0,
-) -> float:
-    """The free camera's elevation (degrees): the given one, or steeper in 5 degree steps until the
-    camera is `clearance` m above the ground under it (on the grid a slope or stair pyramid next to
-    the robot would otherwise hold the camera inside the terrain). ground(x, y) -> height, m.
-
-    MuJoCo's free camera sits at lookat - distance * (cos e cos a, cos e sin a, sin e)."""
-    el = elevation
-    while el > steepest:
-        a, e = np.radians(azimuth), np.radians(el)
-        cam = lookat - distance * np.array([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)])
-        if cam[2] >= float(ground(cam[0], cam[1])) + clearance:
-            return el
-        el -= 5.0
-    return steepest
-
-
 class Recorder:
     """Host-side drawing of worlds of the MuJoCo Warp state with mujoco.Renderer."""
 
-    def __init__(
-        self,
-        mjm,
-        width: int,
-        height: int,
-        distance: float,
-        azimuth: float,
-        elevation: float,
-        ground=None,
-    ):
+    def __init__(self, mjm, width: int, height: int, distance: float, azimuth: float, elevation: float):
         import mujoco
 
         self.mujoco = mujoco
@@ -204,23 +171,12 @@ class Recorder:
         self.camera = mujoco.MjvCamera()
         self.camera.type = mujoco.mjtCamera.mjCAMERA_FREE
         self.camera.distance, self.camera.azimuth, self.camera.elevation = distance, azimuth, elevation
-        self.elevation = elevation
-        self.ground = ground
-        """ground(x, y) -> terrain height: keeps the camera above the terrain (None: as given)."""
 
     def render(self, qpos: np.ndarray, lookat: np.ndarray) -> np.ndarray:
         """(H, W, 3) uint8 image of one world at qpos, the camera looking at `lookat`."""
         self.data.qpos[:] = qpos
         self.mujoco.mj_forward(self.mjm, self.data)
         self.camera.lookat[:] = lookat
-        if self.ground is not None:
-            self.camera.elevation = clear_elevation(
-                self.ground,
-                np.asarray(lookat, dtype=np.float64),
-                self.camera.distance,
-                self.camera.azimuth,
-                self.elevation,
-            )
         self.renderer.update_scene(self.data, camera=self.camera)
         return self.renderer.render().copy()
 
@@ -445,13 +401,7 @@ def play(cfg: PlayConfig) -> dict:
     if cfg.video:
         video.fps = 1.0 / (env.dt * cfg.render_every)
         recorder = Recorder(
-            mjm,
-            cfg.width,
-            cfg.height,
-            cfg.camera_distance,
-            cfg.camera_azimuth,
-            cfg.camera_elevation,
-            ground=env.scene.grid.height_at,
+            mjm, cfg.width, cfg.height, cfg.camera_distance, cfg.camera_azimuth, cfg.camera_elevation
         )
     host = None
     if cfg.usd:

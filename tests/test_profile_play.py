@@ -167,28 +167,3 @@ def test_the_exported_onnx_policy_plays_like_its_checkpoint(tmp_path, checkpoint
     lonely.write_bytes((tmp_path / "exported" / "policy.onnx").read_bytes())
     with pytest.raises(ValueError, match=r"gim\.json"):
         load_policy(str(lonely))
-
-
-def test_camera_rises_above_terrain_beside_the_robot():
-    from gimwarp.play import clear_elevation
-
-    look = np.array([0.0, 0.0, 0.3])
-    assert clear_elevation(lambda x, y: 0.0, look, 2.0, 0.0, -25.0) == -25.0  # flat: as given
-
-    def wall(x, y):  # 1.5 m high behind the robot (the camera looks along +x from x < 0)
-        return 1.5 if x < -0.5 else 0.0
-
-    # needs 0.3 + 2 sin|e| >= 1.5 + 0.3, |e| >= 48.6 deg: -50 in 5 degree steps
-    assert clear_elevation(wall, look, 2.0, 0.0, -25.0) == -50.0
-    assert clear_elevation(lambda x, y: 10.0, look, 2.0, 0.0, -25.0) == -85.0  # gives up at the steepest
-
-
-def test_grid_height_at_is_the_envs_terrain_height(device):
-    from gimwarp.env import Go2Env
-    from tests.test_env import small_cfg
-
-    env = Go2Env(small_cfg(6), device=device)
-    p = env.base_pos.numpy()
-    np.testing.assert_allclose(
-        env.scene.grid.height_at(p[:, 0], p[:, 1]), env.terrain_height.numpy(), atol=1e-4
-    )
