@@ -424,7 +424,7 @@ def evaluate(
                     print(
                         f"{label:>24} {terrain:>13} {rname:>13}: lin {m['lin_mse']:.4f}  "
                         f"ang {m['ang_mse']:.4f}  falls {m['fall_rate']:.3f}  "
-                        f"on terrain {m['off_platform']:.2f}  ({time.perf_counter() - t_start:.0f} s)",
+                        f"off platform {m['off_platform']:.2f}  ({time.perf_counter() - t_start:.0f} s)",
                         flush=True,
                     )
     settings = {
