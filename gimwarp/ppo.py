@@ -16,7 +16,7 @@ Two changes to rsl-rl's PPO, both by extension (no fork):
   float64 device tensor that fused Adam reads in place, the KL schedule is a `torch.where` on it,
   and the losses are summed on the device and read once at the end. The arithmetic is rsl-rl's
   (the same comparisons, bounds and factors in float64); fused Adam rounds differently from the
-  foreach Adam in the last bits (tests/test_models.py compares the two updates). Recurrent models,
+  foreach Adam in the last bits (tests/test_ppo_update.py compares the two updates). Recurrent models,
   RND, symmetry and optimisers other than Adam/AdamW keep rsl-rl's own update.
 """
 
@@ -28,6 +28,9 @@ import torch
 from rsl_rl.algorithms import PPO
 from rsl_rl.utils.utils import reduce_gradients_in_buckets
 from tensordict import TensorDict
+
+ESTIMATOR_LOGS = ("estimator_velocity", "estimator_swap", "velocity_error_mps")
+"""What GIMPPO._update_estimator returns per minibatch; update() logs their means."""
 
 
 class GIMPPO(PPO):
@@ -46,22 +49,24 @@ class GIMPPO(PPO):
             and opt_class in (torch.optim.Adam, torch.optim.AdamW)
             and not (self.rnd or self.symmetry or self.actor.is_recurrent or self.critic.is_recurrent)
         )
-        # The learning rate the optimisers read: a device tensor on the sync-free path (fused Adam
-        # takes it in place), rsl-rl's float otherwise. self.learning_rate mirrors it after updates.
+        # The sync-free path's learning rate: a device tensor that fused Adam reads in place and
+        # the KL schedule updates; self.learning_rate mirrors it after each update. rsl-rl's path
+        # has only the float self.learning_rate.
         self._lr = (
             torch.tensor(float(self.learning_rate), dtype=torch.float64, device=self.device)
             if self.device_lr
-            else self.learning_rate
+            else None
         )
+        lr = self._lr if self.device_lr else self.learning_rate
         fused = {"fused": True} if self.device_lr else {}
         if self.estimator is not None:
             # PPO's optimiser gets the policy's parameters only: the estimator has its own Adam.
             params = itertools.chain(self._raw_actor.policy_parameters(), self._raw_critic.parameters())
-            self.optimizer = opt_class(params, lr=self._lr, **fused)
-            self.estimator_optimizer = torch.optim.Adam(self.estimator.parameters(), lr=self._lr, **fused)
+            self.optimizer = opt_class(params, lr=lr, **fused)
+            self.estimator_optimizer = torch.optim.Adam(self.estimator.parameters(), lr=lr, **fused)
         elif self.device_lr:
             params = list(dict.fromkeys(itertools.chain(self.actor.parameters(), self.critic.parameters())))
-            self.optimizer = opt_class(params, lr=self._lr, **fused)
+            self.optimizer = opt_class(params, lr=lr, **fused)
 
     def act(self, obs: TensorDict) -> torch.Tensor:
         return super().act(obs.clone())
@@ -77,11 +82,7 @@ class GIMPPO(PPO):
             return self._update_on_device()
         if self.estimator is None:
             return super().update()
-        sums: dict[str, torch.Tensor | float] = {
-            "estimator_velocity": 0.0,
-            "estimator_swap": 0.0,
-            "velocity_error_mps": 0.0,
-        }
+        sums: dict[str, torch.Tensor | float] = dict.fromkeys(ESTIMATOR_LOGS, 0.0)
         parent_generator = self.storage.mini_batch_generator
         count = 0
 
@@ -118,9 +119,7 @@ class GIMPPO(PPO):
         zero = torch.zeros((), device=self.device)
         sums = {k: zero.clone() for k in ("value", "surrogate", "entropy")}
         if self.estimator is not None:
-            sums.update(
-                {k: zero.clone() for k in ("estimator_velocity", "estimator_swap", "velocity_error_mps")}
-            )
+            sums.update({k: zero.clone() for k in ESTIMATOR_LOGS})
         count = 0
         for batch in self.storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs):
             if self.estimator is not None:

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 import os
-import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 
@@ -72,10 +71,9 @@ def launched_modules(fn: Callable[[], object]) -> list[tuple[_wctx.Module, _wctx
     return list(seen.values())
 
 
-def compile_modules(entries: list[tuple], max_workers: int | None = None) -> float:
+def compile_modules(entries: list[tuple], max_workers: int | None = None) -> None:
     """Load (compile, or fetch from the kernel cache) every (module, device, block_dim) on a thread
-    pool; returns the wall seconds. max_workers None: one per CPU core."""
-    t0 = time.perf_counter()
+    pool. max_workers None: one per CPU core."""
     workers = max_workers or os.cpu_count() or 1
     if workers <= 1 or len(entries) <= 1:
         for module, device, block_dim in entries:
@@ -84,4 +82,3 @@ def compile_modules(entries: list[tuple], max_workers: int | None = None) -> flo
         with ThreadPoolExecutor(max_workers=min(workers, len(entries))) as pool:
             for future in [pool.submit(m.load, d, b) for m, d, b in entries]:
                 future.result()
-    return time.perf_counter() - t0

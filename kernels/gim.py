@@ -541,7 +541,7 @@ def _as_warp(x, name: str, dtype, shape: tuple[int, ...], device: wp.Device) -> 
         return wp.from_torch(x, dtype=dtype)
     if isinstance(x, wp.array):
         if x.dtype == wp.bool and dtype == wp.uint8:
-            x = wp.array(ptr=x.ptr, dtype=wp.uint8, shape=x.shape, device=x.device)
+            x = _view(x, wp.uint8, x.shape)  # same bytes; no copy
         if x.dtype != dtype:
             raise ValueError(f"{name} must have dtype {dtype.__name__}, got {x.dtype.__name__}")
         if tuple(x.shape) != shape:

@@ -142,8 +142,9 @@ def _compute_rewards(
 ):
     worldid = wp.tid()
     if diverged[worldid] != 0:
-        # A NaN/inf state has no reward: the env terminates and resets this step, and its NaN terms
-        # must not reach the episode sums (NLTS and the logged rewards would read NaN).
+        # A diverged state (NaN/inf or exploding speeds) has no reward: the env terminates and
+        # resets this step, and its NaN or huge terms must not reach the episode sums (NLTS and the
+        # logged rewards would read NaN or nonsense).
         reward_out[worldid] = 0.0
         return
     njoint = joint_pos.shape[1]
@@ -301,8 +302,8 @@ def compute_rewards(
       leg_contact: (nworld,) bitmask of thigh/calf geoms touching the terrain (kernels.state);
         the collision term counts the set bits.
       action, action_prev, action_prev2: (nworld, njoint) policy actions at t, t-1, t-2.
-      diverged: (nworld,) int, 1 where the state holds NaN/inf (kernels.state): that env's reward
-        is 0 and its episode sums are left as they were.
+      diverged: (nworld,) int, 1 where the state diverged (NaN/inf or |qvel| beyond the bound;
+        kernels.state): that env's reward is 0 and its episode sums are left as they were.
       reward_out: (nworld,) overwritten with sum_i scales[i] * term_i (clipped at 0 with only_positive).
       episode_sums_out: (nworld, NUM_TERMS) accumulates scales[i] * term_i; the env zeroes a row
         at reset.

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The GPU figures NOTES.md reports, in two parts that each fit one 10-minute device call.
+# The GPU figures NOTES.md reports, in parts that each fit one 10-minute device call.
 # Usage on a CUDA machine: bash scripts/gpu_figures.sh OUT_DIR [1|2|3|all|short]
 #   part 1: env throughput vs raw physics, GIM update, Table IV learning times, per-kernel profile
 #   part 2: cost of leg collisions, heightfield resolution and MuJoCo Warp's capacities; graph-capture tests
