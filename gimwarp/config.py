@@ -34,8 +34,8 @@ class SimConfig:
     is built (gimwarp.precompile); 1: Warp's own one-at-a-time compile at each module's first
     launch. None: one per CPU core for a CUDA device (NVRTC), 1 for Warp's CPU device. On the 2-core
     CPU, two threads cut a cold start-up from 46.8 to 32.9 s (`python -m gimwarp.bench --device cpu
-    --num-envs 4 --compile-workers 1|2`), but with a warm cache the recording pass costs ~0.4 s per
-    env built, which the test suite's many small envs would pay for nothing."""
+    --num-envs 4 --compile-workers 1|2`, commit 454956e), but with a warm cache the recording pass
+    costs ~0.4 s per env built, which the test suite's many small envs would pay for nothing."""
 
 
 @dataclass
@@ -250,11 +250,12 @@ class TerminationConfig:
     diverged_speed: float = 1000.0
     """A generalised velocity entry above this (m/s or rad/s) marks the env's state as diverged
     (exploding contacts), as NaN/inf does: it terminates, gets reward 0 for that step and counts in
-    Robustness/diverged_resets. Far above any real motion, not just the Go2's 30 rad/s joint limit
-    (GO2.md): the model has no motor torque-speed curve, and random actions of +-3 on the grid
-    reached 95 rad/s at the joints and 67 at the base (64 envs x 300 steps, CPU, 2026-12-15), while
-    the exploded states of the H100 grid runs gave foot_clearance episode sums near -1e13, which
-    needs foot speeds many orders of magnitude above it."""
+    Robustness/diverged_resets. Far above the Go2's 30 rad/s joint limit (GO2.md) because this model
+    reaches much more without diverging to NaN: `python scripts/probe_speeds.py` (64 envs x 300
+    steps on the grid, CPU, commit e119052, 2026-12-15) saw joints at up to 529 rad/s under random
+    actions of +-1 with no reset at this bound; under +-3, 54 resets at 1000 and 148 at 100, and
+    speeds up to 981 rad/s among the envs that stayed below 1000. The exploded states of the H100
+    grid runs gave foot_clearance episode sums near -1e13, far beyond any of these."""
 
 
 @dataclass
