@@ -112,7 +112,7 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
         self.startup_seconds["precompile"] = time.perf_counter() - t0
 
     def _first_reset(self):
-        cfg, n = self.cfg, self.num_envs
+        cfg = self.cfg
         with wp.ScopedDevice(self.wp_device):
             rows = self.num_levels
             if cfg.terrain.curriculum and not cfg.eval_mode:
@@ -120,6 +120,12 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
             else:
                 top = rows - 1
             curriculum.initial_terrain_levels(cfg.seed, top, self.terrain_level)
+        self._start_all_episodes()
+
+    def _start_all_episodes(self):
+        """Reset every env at its current terrain level and draw its first command."""
+        cfg, n = self.cfg, self.num_envs
+        with wp.ScopedDevice(self.wp_device):
             curriculum.update_env_origins(
                 self.terrain_level, self.terrain_type, self.tile_origins, self.env_origin
             )

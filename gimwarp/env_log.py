@@ -84,6 +84,44 @@ class EnvLogMixin:
             running = wp.to_torch(self.episode_sums).sum(dim=0).cpu().numpy()
         self._running_at_last_log = torch.as_tensor(running, device=self.device).clone()
 
+    # The curricula: what a small checkpoint (no env state) keeps, a few bytes per env.
+    _CURRICULUM_STATE = ("terrain_level", "lin_x_range", "iteration", "last_increase")
+
+    def curriculum_state_dict(self) -> dict:
+        """Terrain levels and command-curriculum state, as host numpy arrays."""
+        return {k: getattr(self, k).numpy().copy() for k in self._CURRICULUM_STATE}
+
+    def load_curriculum_state_dict(self, state: dict) -> None:
+        """Continue the curricula of a checkpoint with fresh robots: every env restarts its episode
+        at the saved terrain level, and the command range, iteration count and last widening are
+        the saved ones. Without it a resume from a small checkpoint would send the trained policy
+        back to the start levels and the base command range."""
+        for k in self._CURRICULUM_STATE:
+            if k not in state:
+                raise ValueError(f"curriculum state is missing {k!r} (saved by another version?)")
+            arr = getattr(self, k)
+            if tuple(state[k].shape) != tuple(arr.shape):
+                raise ValueError(
+                    f"curriculum state {k!r} has shape {tuple(state[k].shape)}, this env {tuple(arr.shape)}"
+                    " (a different num_envs?)"
+                )
+        levels = state["terrain_level"]
+        if levels.min(initial=0) < 0 or levels.max(initial=0) >= self.num_levels:
+            raise ValueError(
+                f"curriculum state 'terrain_level' spans {levels.min()}..{levels.max()}, this grid has "
+                f"levels 0..{self.num_levels - 1}"
+            )
+        for k in self._CURRICULUM_STATE:
+            getattr(self, k).assign(state[k])
+        self._start_all_episodes()
+        # The restart is not part of any logged interval.
+        self.log_sums.zero_()
+        self.log_counts.zero_()
+        self.counters.zero_()
+        self.capacity_peak.zero_()
+        self._steps_since_log = 0
+        self._running_at_last_log = wp.to_torch(self.episode_sums).sum(dim=0).clone()
+
     # ----------------------------------------------------------------------------------------------
     # Logging (device reductions; the host reads them once per log interval)
 

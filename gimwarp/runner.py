@@ -145,6 +145,7 @@ class GIMRunner(OnPolicyRunner):
         saved["config"] = self.resolved_config
         if self.save_env_state:
             saved["env_state"] = self.env.state_dict()
+        saved["curriculum_state"] = self.env.curriculum_state_dict()
         saved["rng"] = rng_state()
         atomic_torch_save(saved, path)
         self.logger.save_model(path, self.current_learning_iteration)
@@ -157,10 +158,15 @@ class GIMRunner(OnPolicyRunner):
             self.current_learning_iteration = loaded["iter"] + 1
         if self.is_distributed and self.gpu_global_rank > 0:
             # The env state and RNG in a checkpoint are rank 0's: another rank taking them would
-            # duplicate rank 0's robots and action noise. Its envs start afresh from its own seed.
+            # duplicate rank 0's robots and action noise. Its envs start afresh from its own seed,
+            # at rank 0's terrain levels and command range (a distribution, not a duplicate).
+            if "curriculum_state" in loaded:
+                self.env.load_curriculum_state_dict(loaded["curriculum_state"])
             return loaded.get("infos")
         if "env_state" in loaded:
             self.env.load_state_dict(loaded["env_state"])
+        elif "curriculum_state" in loaded:
+            self.env.load_curriculum_state_dict(loaded["curriculum_state"])
         if "rng" in loaded:
             set_rng_state(loaded["rng"])
         return loaded.get("infos")

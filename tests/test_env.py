@@ -250,3 +250,44 @@ def test_tracking_scores_cover_every_step_even_when_no_episode_ends(device):
     log = extras["log"]
     assert log["Episode/finished"].item() == 0
     np.testing.assert_allclose(log["Metrics/NLTS"].item(), np.mean(scores), rtol=1e-4)
+
+
+def test_curriculum_state_restarts_every_env_at_its_saved_level(device):
+    env = Go2Env(small_cfg(6), device=device)
+    env.step(torch.zeros((6, 12), device=env.device))
+    state = env.curriculum_state_dict()
+    state["terrain_level"] = np.array([1, 0, 1, 1, 0, 1], dtype=np.int32)
+    state["lin_x_range"] = np.array([-1.4, 1.4], dtype=np.float32)
+    state["iteration"] = np.array([7], dtype=np.int32)
+    state["last_increase"] = np.array([3], dtype=np.int32)
+    env.load_curriculum_state_dict(state)
+    for k, v in state.items():
+        np.testing.assert_array_equal(getattr(env, k).numpy(), v, err_msg=k)
+    # Every env stands on the tile of its level (row) and terrain type (column), at rest.
+    origins = env.scene.tile_origins[state["terrain_level"], env.terrain_type.numpy()]
+    np.testing.assert_allclose(env.env_origin.numpy(), origins, atol=1e-5)
+    half_tile = 0.5 * min(env.cfg.terrain.grid.tile_size)
+    offset = env.base_pos.numpy()[:, :2] - origins[:, :2]
+    assert (np.abs(offset) < half_tile).all()
+    assert env.log_counts.numpy().sum() == 0 and env.counters.numpy().sum() == 0
+    env.step(torch.zeros((6, 12), device=env.device))
+    assert torch.isfinite(env.episode_log()["Metrics/NLTS"])
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("terrain_level", np.zeros(5, dtype=np.int32), "shape"),
+        ("terrain_level", np.full(4, 2, dtype=np.int32), "levels 0..1"),
+        ("lin_x_range", None, "missing 'lin_x_range'"),
+    ],
+)
+def test_bad_curriculum_state_is_rejected(device, key, value, message):
+    env = Go2Env(small_cfg(4), device=device)
+    state = env.curriculum_state_dict()
+    if value is None:
+        del state[key]
+    else:
+        state[key] = value
+    with pytest.raises(ValueError, match=message):
+        env.load_curriculum_state_dict(state)

@@ -75,9 +75,19 @@ def test_resume_equals_an_uninterrupted_run(tmp_path):
 
 def test_small_checkpoints_without_env_state_still_resume(tmp_path):
     part = train.main(_args(tmp_path / "b", max_iterations=1, checkpoint_env_state=False))
-    assert "env_state" not in torch.load(part, weights_only=False)
+    saved = torch.load(part, weights_only=False)
+    assert "env_state" not in saved
+    # The curricula travel in small checkpoints: a resume goes on from the saved levels and range
+    # (set here to values the run could not reach by itself in one iteration).
+    saved["curriculum_state"]["terrain_level"][:] = 1
+    saved["curriculum_state"]["lin_x_range"][:] = (-1.6, 1.6)
+    torch.save(saved, part)
     resumed = train.main(_args(tmp_path / "c", max_iterations=1, resume=part))
-    assert torch.load(resumed, weights_only=False)["iter"] == 1
+    ckpt = torch.load(resumed, weights_only=False)
+    assert ckpt["iter"] == 1
+    np.testing.assert_allclose(ckpt["curriculum_state"]["lin_x_range"], (-1.6, 1.6))
+    levels = ckpt["curriculum_state"]["terrain_level"]
+    assert levels.min() >= 0 and levels.mean() > 0.5  # from all at 1: a demotion or two at most
 
 
 def test_overrides_change_the_saved_config(tmp_path):
