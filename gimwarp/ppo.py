@@ -51,9 +51,12 @@ class GIMPPO(PPO):
         )
         # The sync-free path's learning rate: a device tensor that fused Adam reads in place and
         # the KL schedule updates; self.learning_rate mirrors it after each update. rsl-rl's path
-        # has only the float self.learning_rate.
+        # has only the float self.learning_rate. CUDA's fused Adam reads a float32 tensor (a
+        # float64 one fails there); the CPU kernel reads it as a double, so float64 keeps the CPU
+        # schedule bit-identical to rsl-rl's Python floats.
+        lr_dtype = torch.float32 if torch.device(self.device).type == "cuda" else torch.float64
         self._lr = (
-            torch.tensor(float(self.learning_rate), dtype=torch.float64, device=self.device)
+            torch.tensor(float(self.learning_rate), dtype=lr_dtype, device=self.device)
             if self.device_lr
             else None
         )
@@ -226,12 +229,18 @@ class GIMPPO(PPO):
             if load_cfg is None or load_cfg.get("optimizer"):
                 self.estimator_optimizer.load_state_dict(loaded_dict["estimator_optimizer_state_dict"])
         if self.device_lr:
-            # A loaded state dict brings its own lr (a float from older checkpoints, else a copy of
-            # the tensor): carry the value into the one tensor every param group must share.
+            # A loaded state dict brings its own param-group settings: lr (a float from older
+            # checkpoints, else a copy of the tensor) and fused / foreach (None from a checkpoint of
+            # rsl-rl's own optimiser). Carry the lr value into the one tensor every group shares,
+            # and put back fused Adam, whose step counters live on the parameters' device.
             self._lr.fill_(float(self.optimizer.param_groups[0]["lr"]))
             self.learning_rate = float(self._lr)
             optimizers = [self.optimizer] + ([self.estimator_optimizer] if self.estimator is not None else [])
             for opt in optimizers:
                 for group in opt.param_groups:
-                    group["lr"] = self._lr
+                    group.update(lr=self._lr, fused=True, foreach=None)
+                    for p in group["params"]:
+                        state = opt.state.get(p, {})
+                        if "step" in state:
+                            state["step"] = state["step"].to(device=p.device, dtype=torch.float32)
         return result

@@ -92,7 +92,51 @@ def test_learning_rate_survives_save_and_load():
     assert other.learning_rate == lrs[-1]
     groups = other.optimizer.param_groups + other.estimator_optimizer.param_groups
     assert all(g["lr"] is other._lr for g in groups)  # one tensor the schedule updates in place
-    # an older checkpoint stored a float learning rate
-    saved["optimizer_state_dict"]["param_groups"][0]["lr"] = 5e-4
+    # an older checkpoint (rsl-rl's own optimiser) stored a float learning rate and fused None
+    for key in ("optimizer_state_dict", "estimator_optimizer_state_dict"):
+        for group in saved[key]["param_groups"]:
+            group.update(lr=5e-4, fused=None)
     other.load(saved, None, strict=True)
+    groups = other.optimizer.param_groups + other.estimator_optimizer.param_groups
     assert other.learning_rate == 5e-4 and all(g["lr"] is other._lr for g in groups)
+    assert all(g["fused"] is True and g["foreach"] is None for g in groups)
+
+
+@pytest.mark.parametrize("device", ["cpu"])
+def test_sync_free_update_runs_on_the_device_after_a_resume(device):
+    """One update from a fresh optimiser and one after loading a checkpoint of rsl-rl's own
+    optimiser: the learning rate is a tensor of the dtype the device's fused Adam reads.
+    gpu_tests/test_ppo_cuda.py runs this on CUDA."""
+    run_update_on(device)
+
+
+def run_update_on(device: str) -> None:
+    actor, obs = make_actor("gimloco")
+    critic = MLPModel(obs, {"critic": ["critic"]}, "critic", 1, hidden_dims=(64, 64))
+    actor, critic, obs = actor.to(device), critic.to(device), obs.to(device)
+
+    def fresh():
+        storage = RolloutStorage("rl", N, STEPS, obs, [NUM_ACTIONS], device)
+        return GIMPPO(actor, critic, storage, num_learning_epochs=1, num_mini_batches=2, device=device)
+
+    def one_update(ppo):
+        gen = torch.Generator(device=device).manual_seed(1)
+        for _ in range(STEPS):
+            ppo.act(obs.clone())
+            rewards = torch.randn(N, generator=gen, device=device)
+            ppo.process_env_step(obs, rewards, torch.zeros(N, dtype=torch.long, device=device), {})
+        ppo.compute_returns(obs)
+        return ppo.update()
+
+    ppo = fresh()
+    assert ppo.device_lr and ppo._lr.device.type == torch.device(device).type
+    assert all(torch.isfinite(torch.tensor(v)) for v in one_update(ppo).values())
+    saved = ppo.save()
+    for key in ("optimizer_state_dict", "estimator_optimizer_state_dict"):
+        for group in saved[key]["param_groups"]:
+            group.update(lr=float(group["lr"]), fused=None)
+        for state in saved[key]["state"].values():
+            state["step"] = state["step"].cpu()
+    other = fresh()
+    other.load(saved, None, strict=True)
+    assert all(torch.isfinite(torch.tensor(v)) for v in one_update(other).values())
