@@ -136,6 +136,10 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
                 rng = np.random.default_rng(cfg.seed)
                 start = rng.integers(0, self.max_episode_length, n).astype(np.int32)
                 self.episode_step.assign(start)
+                # these first episodes were given only the rest of an episode (curriculum rule)
+                self.episode_given_s.assign(((self.max_episode_length - start) * self.dt).astype(np.float32))
+            else:
+                self.episode_given_s.fill_(cfg.episode_length_s)
             # done stays set through the first observation so every env draws its first command
             self._observe()
             self.done.zero_()
@@ -285,6 +289,7 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
                 self.base_pos,
                 self.env_origin,
                 self.command,
+                self.episode_given_s,
                 self.terrain_level,
             )
             curriculum.update_env_origins(

@@ -3,6 +3,7 @@ resumed run needs, and the per-iteration log built from device accumulators."""
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import warp as wp
 
@@ -68,6 +69,9 @@ class EnvLogMixin:
     def load_state_dict(self, state: dict) -> None:
         """Restore state_dict() output into the existing device buffers (graphs stay valid)."""
         arrays = self._state_arrays()
+        state = dict(state)
+        if "episode_given_s" not in state:  # checkpoints from before it existed: full episodes
+            state["episode_given_s"] = np.full(self.num_envs, self.cfg.episode_length_s, np.float32)
         missing = set(arrays) - set(state)
         if missing:
             raise ValueError(f"env state is missing {sorted(missing)} (saved by another version or config?)")

@@ -126,6 +126,8 @@ class EnvSetupMixin:
         types = np.floor(np.arange(n) / (n / cols)).astype(np.int32)
         self.terrain_type = wp.array(np.minimum(types, cols - 1), dtype=int)
         self.terrain_level = z(n, dtype=int)
+        self.episode_given_s = z(n, dtype=float)
+        """Seconds each env's current episode was given (the terrain curriculum's ask)."""
         self.env_origin = z(n, dtype=wp.vec3)
         self.mean_terrain_level = z(1, dtype=float)
         self.iteration = z(1, dtype=int)

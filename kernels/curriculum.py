@@ -4,8 +4,13 @@ Terrain (legged_gym rule, paper "Training Curriculum Design"): when an env's epi
 the distance it walked from its tile origin with the tile and with its command:
 
     up    = distance > tile_size / 2
-    down  = distance < |cmd_xy| * episode_length_s / 2   and not up
+    down  = distance < |cmd_xy| * given_s / 2   and not up
     level = level + up - down, clipped below at 0; a level past the top becomes U{0..num_levels-1}
+
+given_s is the episode's full length (legged_gym's rule) except for episodes that began part-way,
+at a random episode step (the first episodes of a run or a resume, which spread the time-outs):
+those were given only the rest of an episode, and asking them the full distance demoted every robot
+whose first episode happened to be short (a dip of half a level at each resume).
 
 The random level past the top keeps robots that solved the hardest row spread over all rows, so
 they do not forget the easy ones. Run update_terrain_levels on the done mask before the reset moves
@@ -37,6 +42,8 @@ def _move_terrain_levels(
     base_pos: wp.array(dtype=wp.vec3),
     env_origin: wp.array(dtype=wp.vec3),
     command: wp.array(dtype=wp.vec3),
+    # in-out
+    episode_given_s: wp.array(dtype=float),
     # out
     terrain_level_out: wp.array(dtype=int),
 ):
@@ -48,9 +55,10 @@ def _move_terrain_levels(
     distance = wp.length(wp.vec2(p[0] - o[0], p[1] - o[1]))
     c = command[worldid]
     # the distance the command asked for, with the command held at the end of the episode and the
-    # full episode length (legged_gym): an early fall or a mid-episode change to a faster command
-    # both count against the robot
-    asked = wp.length(wp.vec2(c[0], c[1])) * episode_length_s * 0.5
+    # whole time the episode was given (legged_gym): an early fall or a mid-episode change to a
+    # faster command both count against the robot
+    asked = wp.length(wp.vec2(c[0], c[1])) * episode_given_s[worldid] * 0.5
+    episode_given_s[worldid] = episode_length_s  # the next episode starts at step 0
     level = terrain_level_out[worldid]
     if distance > 0.5 * tile_size:
         level += 1
@@ -72,13 +80,15 @@ def update_terrain_levels(
     base_pos: wp.array,
     env_origin: wp.array,
     command: wp.array,
+    episode_given_s: wp.array,
     terrain_level_out: wp.array,
 ):
     """Move each finished env up or down one terrain level (see the module docstring).
 
     Args:
       seed: the run's seed.
-      episode_length_s: the maximum episode length in seconds (20), not the env's own length.
+      episode_length_s: the maximum episode length in seconds (20); written to episode_given_s of
+        every finished env, for its next episode.
       tile_size: tile length in m (8: up beyond 4 m).
       num_levels: number of terrain rows (10).
       step: (1,) int env-step counter; keys the random level past the top.
@@ -86,13 +96,15 @@ def update_terrain_levels(
       base_pos: (nworld,) vec3 world base position at the end of the episode (before the reset).
       env_origin: (nworld,) vec3 origin of the tile the episode started on.
       command: (nworld,) vec3 the env's last command; only |(vx, vy)| is used.
+      episode_given_s: (nworld,) float seconds the ending episode was given (episode_length_s,
+        less where it began part-way); read, then set to episode_length_s where done.
       terrain_level_out: (nworld,) int terrain row, read and updated in place.
     """
     wp.launch(
         _move_terrain_levels,
         dim=done.shape[0],
         inputs=[seed, episode_length_s, tile_size, num_levels, step, done, base_pos, env_origin, command],
-        outputs=[terrain_level_out],
+        outputs=[episode_given_s, terrain_level_out],
     )
 
 

@@ -4,8 +4,8 @@
 # TensorBoard events (added to the earlier chunks' files), config.yaml, run_info.json (one per
 # chunk: card, commit, command), train.log (gzipped), the exported policy and its rendering (PLAY=1) go to results/training/RUN_NAME
 # (committed; `python -m gimwarp.tables --runs results/training` reads them); the checkpoint (no env
-# state, ~10 MB) replaces the run's previous one in results/training/RUN_NAME/checkpoint/, committed
-# too, so that the next chunk can --resume from any checkout.
+# state, ~10 MB) replaces the run's previous one in results/training/RUN_NAME/checkpoint/, git-ignored
+# (the device README: checkpoints stay out of git); the next chunk's call carries it from there.
 set -euo pipefail
 src=$1 name=$2
 if [ -f "$src/chunk.tgz" ]; then  # train_chunk.sh's packed output (files_at is read-only: unpack a copy)

@@ -18,19 +18,26 @@ EPISODE_S = 20.0
 LEVELS = 10
 
 
-def _levels_reference(done, base_pos, origin, command, level):
-    """legged_gym's rule, except the random level past the top (returned as -1 here)."""
+def _levels_reference(done, base_pos, origin, command, level, given_s=None):
+    """legged_gym's rule, with the ask over the time each episode was given (default: the full
+    episode), except the random level past the top (returned as -1 here)."""
+    given_s = np.full(len(level), EPISODE_S) if given_s is None else given_s
     distance = np.linalg.norm(base_pos[:, :2] - origin[:, :2], axis=1)
     up = distance > TILE / 2
-    down = (distance < np.linalg.norm(command[:, :2], axis=1) * EPISODE_S * 0.5) & ~up
+    down = (distance < np.linalg.norm(command[:, :2], axis=1) * given_s * 0.5) & ~up
     new = np.maximum(level + up.astype(int) - down.astype(int), 0)
     new[new >= LEVELS] = -1
     return np.where(done != 0, new, level)
 
 
-def _update_levels(device, done, base_pos, origin, command, level, step=0, seed=11):
+def _update_levels(
+    device, done, base_pos, origin, command, level, step=0, seed=11, given_s=None, given_out=None
+):
+    """The updated levels; given_out (a list) receives episode_given_s after the launch."""
     with wp.ScopedDevice(device):
         out = wp.array(np.asarray(level, np.int32), dtype=int)
+        given_s = np.full(len(level), EPISODE_S) if given_s is None else given_s
+        given = wp.array(np.asarray(given_s, F), dtype=float)
         update_terrain_levels(
             seed,
             EPISODE_S,
@@ -41,8 +48,11 @@ def _update_levels(device, done, base_pos, origin, command, level, step=0, seed=
             wp.array(np.asarray(base_pos, F), dtype=wp.vec3),
             wp.array(np.asarray(origin, F), dtype=wp.vec3),
             wp.array(np.asarray(command, F), dtype=wp.vec3),
+            given,
             out,
         )
+        if given_out is not None:
+            given_out.append(given.numpy())
         return out.numpy()
 
 
@@ -76,6 +86,39 @@ def test_terrain_level_hand_built_cases(device):
     assert np.array_equal(_update_levels(device, np.zeros(n), base_pos, origins, command, level), level)
 
 
+def test_an_episode_that_began_part_way_is_asked_for_its_own_time(device):
+    # 1 m/s forward, 2.5 m walked: a full 20 s episode asked 10 m (down); one given 4 s asked 2 m
+    origin = np.zeros((2, 3), F)
+    base_pos = np.array([[2.5, 0.0, 0.0]] * 2, F)
+    command = np.array([[1.0, 0.0, 0.0]] * 2, F)
+    given_out = []
+    got = _update_levels(
+        device,
+        np.ones(2),
+        base_pos,
+        origin,
+        command,
+        np.array([3, 3]),
+        given_s=np.array([EPISODE_S, 4.0]),
+        given_out=given_out,
+    )
+    assert got.tolist() == [2, 3]
+    assert given_out[0].tolist() == [EPISODE_S, EPISODE_S]  # the next episodes are whole
+    # not done: neither the level nor the given time moves
+    given_out = []
+    got = _update_levels(
+        device,
+        np.zeros(2),
+        base_pos,
+        origin,
+        command,
+        np.array([3, 3]),
+        given_s=np.array([EPISODE_S, 4.0]),
+        given_out=given_out,
+    )
+    assert got.tolist() == [3, 3] and given_out[0].tolist() == [EPISODE_S, 4.0]
+
+
 def test_terrain_levels_match_numpy(device):
     rng = np.random.default_rng(3)
     n = 2000
@@ -84,8 +127,9 @@ def test_terrain_levels_match_numpy(device):
     base_pos = (origin + rng.uniform(-7, 7, (n, 3))).astype(F)
     command = rng.uniform(-1, 1, (n, 3)).astype(F)
     level = rng.integers(0, LEVELS, n).astype(np.int32)
-    got = _update_levels(device, done, base_pos, origin, command, level)
-    ref = _levels_reference(done, base_pos, origin, command, level)
+    given_s = rng.uniform(0.1, EPISODE_S, n).astype(F)
+    got = _update_levels(device, done, base_pos, origin, command, level, given_s=given_s)
+    ref = _levels_reference(done, base_pos, origin, command, level, given_s)
     top = ref == -1
     assert top.sum() > 10 and np.any(ref[~top] != level[~top])
     assert np.array_equal(got[~top], ref[~top])

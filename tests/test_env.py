@@ -291,3 +291,14 @@ def test_bad_curriculum_state_is_rejected(device, key, value, message):
         state[key] = value
     with pytest.raises(ValueError, match=message):
         env.load_curriculum_state_dict(state)
+
+
+def test_first_episodes_are_given_the_rest_of_an_episode(device):
+    env = Go2Env(small_cfg(6), device=device)
+    start = env.episode_step.numpy()
+    assert np.unique(start).size > 1  # random episode start
+    np.testing.assert_allclose(
+        env.episode_given_s.numpy(), (env.max_episode_length - start) * env.dt, rtol=1e-6
+    )
+    whole = Go2Env(small_cfg(6, **{"init.random_episode_start": False}), device=device)
+    np.testing.assert_allclose(whole.episode_given_s.numpy(), whole.cfg.episode_length_s)

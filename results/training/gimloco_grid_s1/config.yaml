@@ -10,6 +10,7 @@ env:
     nconmax: 24
     njmax: 160
     leg_collisions: true
+    compile_workers: null
   terrain:
     kind: grid
     grid:
@@ -180,6 +181,7 @@ env:
     base_contact: true
     max_tilt: 1.0
     min_base_height: 0.1
+    diverged_speed: 1000.0
 ppo:
   clip_param: 0.2
   value_loss_coef: 1.0
