@@ -231,7 +231,8 @@ class InitConfig:
     vel_range: float = 0.5
     """Initial base linear and angular velocities U(-range, range) per axis."""
     spawn_clearance: float = 0.02
-    """Extra height above go2.SPAWN_HEIGHT + the terrain at the spawn point, m."""
+    """Extra height above go2.SPAWN_HEIGHT + the terrain at the spawn point, and the least gap
+    between each foot of the drawn pose and the terrain under it (the base is raised to keep it), m."""
     random_episode_start: bool = True
     """Draw the first episode's elapsed length from U{0..max}, so resets spread out over time."""
 

@@ -303,6 +303,7 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
             self.step_count,
             self.done,
             self.init_params,
+            self.leg_chains,
             self.hfield,
             self.env_origin,
             self.default_qpos,

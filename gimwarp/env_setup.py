@@ -175,7 +175,10 @@ class EnvSetupMixin:
         init.xy_range, init.random_yaw, init.vel_range = i.xy_range, int(i.random_yaw), i.vel_range
         init.spawn_height = go2.SPAWN_HEIGHT + i.spawn_clearance
         init.joint_scale_low, init.joint_scale_high = i.joint_pos_scale
+        chains, init.foot_radius = resets.legs_from_model(self.mjm, go2.FOOT_GEOMS)
+        init.foot_clearance = i.spawn_clearance
         self.init_params = init
+        self.leg_chains = resets.leg_chains(chains)
         dr = cfg.domain_rand
         act = randomisation.ActuationRanges()
         act.kp, act.kd = cfg.control.kp, cfg.control.kd

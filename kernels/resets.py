@@ -5,6 +5,7 @@ A reset writes MuJoCo Warp's qpos/qvel (and clears its warm-start, controls and 
 the observation kernels, which read qpos/qvel, see the new episode's first state at once.
 """
 
+import numpy as np
 import warp as wp
 
 from kernels.heightfield import hfield_height
@@ -22,6 +23,93 @@ class InitParams:
     spawn_height: float
     joint_scale_low: float
     joint_scale_high: float
+    foot_radius: float
+    foot_clearance: float
+
+
+@wp.struct
+class LegChains:
+    """Each leg's kinematic chain from the base to its foot sphere (legs_from_model), for placing
+    the drawn pose above the terrain at a reset."""
+
+    offset: wp.array2d(dtype=wp.vec3)
+    """(legs, 4): hinge bodies' positions in their parents, then the foot centre in the last one."""
+    axis: wp.array2d(dtype=wp.vec3)
+    """(legs, 3): hinge axes, in their bodies."""
+    joint: wp.array2d(dtype=int)
+    """(legs, 3): index of each hinge among the 12 actuated joints (qpos[7 + index])."""
+
+
+def legs_from_model(mjm, foot_geoms) -> tuple[dict[str, np.ndarray], float]:
+    """The chain arrays of LegChains (numpy) and the foot radius, read from the MuJoCo model: for
+    each foot geom, the three hinge bodies between the floating base and the foot. Raises
+    ValueError for a model outside what the reset kernel's forward kinematics covers (rotated
+    bodies, offset joints, other than three hinges per leg, different foot radii)."""
+    import mujoco
+
+    offsets, axes, joints, radii = [], [], [], []
+    for name in foot_geoms:
+        g = mjm.geom(name).id
+        body, tail = int(mjm.geom_bodyid[g]), np.array(mjm.geom_pos[g], np.float64)
+        chain = []
+        while mjm.body_parentid[body] != 0:  # up to the floating base (a child of the world)
+            chain.append(body)
+            body = int(mjm.body_parentid[body])
+        hinges = []
+        for b in chain:  # foot first
+            if not np.allclose(mjm.body_quat[b], (1, 0, 0, 0)):
+                raise ValueError(
+                    f"legs_from_model: body {mjm.body(b).name!r} is rotated; leg bodies must be unrotated"
+                )
+            nj = int(mjm.body_jntnum[b])
+            if nj == 0 and not hinges:
+                tail = tail + mjm.body_pos[b]  # a fixed foot body: part of the foot offset
+                continue
+            j = int(mjm.body_jntadr[b])
+            if (
+                nj != 1
+                or mjm.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE
+                or not np.allclose(mjm.jnt_pos[j], 0)
+            ):
+                raise ValueError(f"legs_from_model: body {mjm.body(b).name!r} needs one hinge at its origin")
+            hinges.append((mjm.body_pos[b], mjm.jnt_axis[j], int(mjm.jnt_qposadr[j]) - 7))
+        if len(hinges) != 3:
+            raise ValueError(
+                f"legs_from_model: foot {name!r} has {len(hinges)} hinges to the base, the kernel takes 3"
+            )
+        hinges.reverse()  # base to foot
+        offsets.append([h[0] for h in hinges] + [tail])
+        axes.append([h[1] for h in hinges])
+        joints.append([h[2] for h in hinges])
+        radii.append(float(mjm.geom_size[g][0]))
+    if max(radii) - min(radii) > 1e-9:
+        raise ValueError(f"legs_from_model: foot radii differ ({radii}); the kernel takes one")
+    f32 = np.float32
+    arrays = {
+        "offset": np.array(offsets, f32),
+        "axis": np.array(axes, f32),
+        "joint": np.array(joints, np.int32),
+    }
+    return arrays, radii[0]
+
+
+def leg_chains(arrays: dict[str, np.ndarray]) -> LegChains:
+    """LegChains on the current device from legs_from_model's arrays."""
+    chains = LegChains()
+    chains.offset = wp.array(arrays["offset"], dtype=wp.vec3)
+    chains.axis = wp.array(arrays["axis"], dtype=wp.vec3)
+    chains.joint = wp.array(arrays["joint"], dtype=int)
+    return chains
+
+
+@wp.func
+def _foot_in_base(legs: LegChains, leg: int, qpos: wp.array2d(dtype=float), worldid: int) -> wp.vec3:
+    p = legs.offset[leg, 3]
+    for k in range(3):
+        i = 2 - k  # from the last hinge back to the base
+        angle = qpos[worldid, 7 + legs.joint[leg, i]]
+        p = legs.offset[leg, i] + wp.quat_rotate(wp.quat_from_axis_angle(legs.axis[leg, i], angle), p)
+    return p
 
 
 @wp.kernel
@@ -99,6 +187,7 @@ def _reset_robots(
     step: wp.array(dtype=int),
     done: wp.array(dtype=int),
     init: InitParams,
+    legs: LegChains,
     hfield: HeightField,
     env_origin: wp.array(dtype=wp.vec3),
     default_qpos: wp.array(dtype=float),
@@ -131,7 +220,6 @@ def _reset_robots(
         yaw = scale_unit(wp.randf(rng), -wp.pi, wp.pi)
     qpos_out[worldid, 0] = x
     qpos_out[worldid, 1] = y
-    qpos_out[worldid, 2] = wp.max(ground, o[2]) + init.spawn_height
     qpos_out[worldid, 3] = wp.cos(0.5 * yaw)  # (w, x, y, z): a rotation about z
     qpos_out[worldid, 4] = 0.0
     qpos_out[worldid, 5] = 0.0
@@ -146,6 +234,20 @@ def _reset_robots(
         action_prev_out[worldid, j] = 0.0
         action_prev2_out[worldid, j] = 0.0
         joint_vel_prev_out[worldid, j] = 0.0
+    # Height: spawn_height above the terrain under the base (or the origin's platform), and high
+    # enough that every foot of the drawn pose clears the terrain under it. Without the feet,
+    # scaled joints and slopes, steps or blocks under a foot left it up to 3.5 cm inside the
+    # ground, where MuJoCo Warp's heightfield collision can return metres-deep, sideways contacts
+    # (NOTES.md, "Spawn inside the terrain").
+    z = wp.max(ground, o[2]) + init.spawn_height
+    heading = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), yaw)
+    for leg in range(legs.offset.shape[0]):
+        f = wp.quat_rotate(heading, _foot_in_base(legs, leg, qpos_out, worldid))
+        under = hfield_height(
+            hfield.data, hfield.adr, hfield.nrow, hfield.ncol, hfield.size, hfield.pos, x + f[0], y + f[1]
+        )
+        z = wp.max(z, under + init.foot_radius + init.foot_clearance - f[2])
+    qpos_out[worldid, 2] = z
     for k in range(qacc_warmstart_out.shape[1]):
         qacc_warmstart_out[worldid, k] = 0.0
     for k in range(ctrl_out.shape[1]):
@@ -292,6 +394,7 @@ def reset_robots(
     step: wp.array,
     done: wp.array,
     init: InitParams,
+    legs: LegChains,
     hfield: HeightField,
     env_origin: wp.array,
     default_qpos: wp.array,
@@ -313,15 +416,17 @@ def reset_robots(
     """Start a new episode in every done env, in place.
 
     The base goes to its origin + U(-xy, xy), `spawn_height` above the higher of the terrain there
-    and the origin's platform, with a random yaw (optional) and base velocities U(-v, v); joints at
-    q0 x U(low, high) clipped to their limits, at rest. Actions, previous actions and velocities,
-    controls, applied forces and the solver warm-start are cleared; episode_step = 0; just_reset = 1
+    and the origin's platform, or higher where a foot of the drawn pose would come closer than
+    `foot_clearance` to the terrain under it; level, with a random yaw (optional) and base
+    velocities U(-v, v); joints at q0 x U(low, high) clipped to their limits, at rest. Actions,
+    previous actions and velocities, controls, applied forces and the solver warm-start are
+    cleared; episode_step = 0; just_reset = 1
     (the history and GIM kernels read it; _advance_step clears it).
 
     Args:
       seed, step: run seed and (1,) env-step counter.
       done: (nworld,) int mask.
-      init: InitParams. hfield: the terrain. env_origin: (nworld,) vec3.
+      init: InitParams. legs: LegChains of the model. hfield: the terrain. env_origin: (nworld,) vec3.
       default_qpos, joint_lower, joint_upper: (12,).
       qpos_out (nworld, nq), qvel_out (nworld, nv), qacc_warmstart_out (nworld, nv),
       ctrl_out (nworld, nu), xfrc_applied_out (nworld, nbody): MuJoCo Warp data.
@@ -331,7 +436,7 @@ def reset_robots(
     wp.launch(
         _reset_robots,
         dim=done.shape[0],
-        inputs=[seed, step, done, init, hfield, env_origin, default_qpos, joint_lower, joint_upper],
+        inputs=[seed, step, done, init, legs, hfield, env_origin, default_qpos, joint_lower, joint_upper],
         outputs=[
             qpos_out,
             qvel_out,

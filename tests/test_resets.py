@@ -12,6 +12,8 @@ from kernels.resets import (
     InitParams,
     advance_step,
     check_terminations,
+    leg_chains,
+    legs_from_model,
     log_finished_episodes,
     record_capacity_use,
     reset_robots,
@@ -240,6 +242,8 @@ INIT = {
     "spawn_height": 0.35,
     "joint_scale_low": 0.5,
     "joint_scale_high": 2.0,  # wide enough that calf angles clip at both limits
+    "foot_radius": 0.022,
+    "foot_clearance": 0.02,
 }
 BUFFERS = (
     "qpos",
@@ -286,11 +290,13 @@ def _reset(terrain_hf, go2m, origins, done, buffers, init, seed=11, step=42):
     dtypes = {"xfrc_applied": wp.spatial_vector, "force": wp.vec3, "episode_step": int, "just_reset": int}
     out = {k: wp.array(buffers[k], dtype=dtypes.get(k, float)) for k in BUFFERS}
     lo, hi = go2m.jnt_range[1:, 0].astype(F32), go2m.jnt_range[1:, 1].astype(F32)
+    chains, _ = legs_from_model(go2m, go2.FOOT_GEOMS)
     reset_robots(
         seed,
         wp.array([step], dtype=int),
         wp.array(done),
         init,
+        leg_chains(chains),
         terrain_hf,
         wp.array(origins, dtype=wp.vec3),
         wp.array(go2.DEFAULT_JOINT_POS.astype(F32)),
@@ -308,6 +314,36 @@ def _origins(grid, rng) -> np.ndarray:
     o[0:3, 2] = 2.0
     o[3:6, 2] = -3.0
     return o
+
+
+def _height_for_feet(go2m, grid, qpos) -> np.ndarray:
+    """C MuJoCo's forward kinematics of each drawn pose with the base at z = 0: the base height at
+    which the lowest foot sphere is foot_clearance above the terrain under its centre."""
+    data = mujoco.MjData(go2m)
+    feet = [go2m.geom(name).id for name in go2.FOOT_GEOMS]
+    out = []
+    for q in qpos:
+        data.qpos[:] = q
+        data.qpos[2] = 0.0
+        mujoco.mj_kinematics(go2m, data)
+        p = data.geom_xpos[feet]
+        under = grid.height_at(p[:, 0], p[:, 1])
+        out.append(np.max(under + INIT["foot_radius"] + INIT["foot_clearance"] - p[:, 2]))
+    return np.array(out)
+
+
+def test_legs_from_model_reads_the_go2_chains(go2_model):
+    chains, radius = legs_from_model(go2_model, go2.FOOT_GEOMS)
+    assert radius == pytest.approx(0.022)
+    assert chains["offset"].shape == (4, 4, 3) and chains["axis"].shape == (4, 3, 3)
+    # every leg: hip about x, thigh and calf about y; joints in the policy order
+    np.testing.assert_array_equal(chains["axis"][:, 0], np.tile([1, 0, 0], (4, 1)))
+    np.testing.assert_array_equal(chains["axis"][:, 1:], np.tile([0, 1, 0], (4, 2, 1)))
+    assert sorted(chains["joint"].ravel().tolist()) == list(range(12))
+    rotated = mujoco.MjModel.from_xml_path(str(go2.GO2_XML))
+    rotated.body_quat[rotated.body("FL_calf").id] = (0.0, 1.0, 0.0, 0.0)
+    with pytest.raises(ValueError, match="FL_calf"):
+        legs_from_model(rotated, go2.FOOT_GEOMS)
 
 
 def test_reset_robots_only_done_envs(terrain, go2_model, device):
@@ -329,9 +365,13 @@ def test_reset_robots_only_done_envs(terrain, go2_model, device):
     assert np.all(np.abs(q[:, :2] - o[:, :2]) <= r * (1 + 1e-6))
     assert np.abs(q[:, :2] - o[:, :2]).max() > 0.5 * r
     ground = grid.height_at(q[:, 0], q[:, 1])
-    np.testing.assert_allclose(q[:, 2], np.maximum(ground, o[:, 2]) + INIT["spawn_height"], atol=1e-5)
+    by_base = np.maximum(ground, o[:, 2]) + INIT["spawn_height"]
+    by_feet = _height_for_feet(go2_model, grid, q)
+    np.testing.assert_allclose(q[:, 2], np.maximum(by_base, by_feet), atol=1e-5)
     raised = np.maximum(ground, o[:, 2]) == o[:, 2]
     assert raised.any() and not raised.all()  # both sides of the max are exercised
+    lifted = by_feet > by_base
+    assert lifted.any() and not lifted.all()
     # orientation: a unit quaternion (w, x, y, z) about z only; yaws spread over (-pi, pi)
     quat = q[:, 3:7]
     np.testing.assert_allclose(np.linalg.norm(quat, axis=1), 1.0, atol=1e-6)
