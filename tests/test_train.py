@@ -174,3 +174,16 @@ def test_onnx_module_calls_both_rsl_rl_signatures():
 
     assert onnx_module(Old()) == ("old", False)
     assert onnx_module(New()) == ("new",)
+
+
+def test_the_callers_commit_names_the_run(monkeypatch):
+    """On the GPU machine the tree's .git can lag the files that travelled: GIMWARP_COMMIT wins."""
+    import warp as wp
+
+    from gimwarp.evaluate import git_commit
+
+    monkeypatch.setenv("GIMWARP_COMMIT", "abc1234")
+    assert train.run_info(wp.get_device("cpu"), 1)["commit"] == "abc1234"
+    assert git_commit() == "abc1234"
+    monkeypatch.delenv("GIMWARP_COMMIT")
+    assert len(train.run_info(wp.get_device("cpu"), 1)["commit"]) == 40  # this checkout's HEAD
