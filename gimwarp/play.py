@@ -156,6 +156,10 @@ def _install_backend(backend: str) -> None:
 # Frames
 
 
+NEAR_M, FAR_M = 0.05, 200.0
+"""Distances of the renderer's clip planes from the camera, m."""
+
+
 class Recorder:
     """Host-side drawing of worlds of the MuJoCo Warp state with mujoco.Renderer."""
 
@@ -166,6 +170,12 @@ class Recorder:
         self.mjm = mjm
         mjm.vis.global_.offwidth = max(int(mjm.vis.global_.offwidth), width)
         mjm.vis.global_.offheight = max(int(mjm.vis.global_.offheight), height)
+        # MuJoCo's clip planes are fractions of the model's extent, which the terrain sets: on the
+        # default grid (extent 247 m) the near plane sat 2.5 m from the camera, in front of the robot
+        # at 2.2 m, and cut away the ground below the view (the black lower half of the frames).
+        extent = float(mjm.stat.extent)
+        mjm.vis.map.znear = NEAR_M / extent
+        mjm.vis.map.zfar = max(FAR_M, 4.0 * distance) / extent
         self.data = mujoco.MjData(mjm)
         self.renderer = mujoco.Renderer(mjm, height, width)
         self.camera = mujoco.MjvCamera()

@@ -167,3 +167,29 @@ def test_the_exported_onnx_policy_plays_like_its_checkpoint(tmp_path, checkpoint
     lonely.write_bytes((tmp_path / "exported" / "policy.onnx").read_bytes())
     with pytest.raises(ValueError, match=r"gim\.json"):
         load_policy(str(lonely))
+
+
+def test_the_robot_is_drawn_close_up_in_a_large_scene(backend):
+    """The clip planes follow the camera, not the model's extent (which a large terrain inflates:
+    the default grid's put the near plane 2.5 m out, in front of the robot)."""
+    import mujoco
+
+    from assets import go2
+
+    spec = mujoco.MjSpec.from_file(str(go2.GO2_XML))
+    spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[1, 1, 1], pos=[300, 0, 0])
+    mjm = spec.compile()
+    assert mjm.stat.extent > 100
+    recorder = play_mod.Recorder(mjm, 64, 48, distance=0.8, azimuth=90.0, elevation=-20.0)
+    try:
+        home = mujoco.MjData(mjm)
+        mujoco.mj_resetData(mjm, home)
+        standing = home.qpos.copy()
+        away = standing.copy()
+        away[:3] = (-300.0, 0.0, 0.33)  # the robot out of view
+        near = recorder.render(standing, standing[:3]).astype(np.float32)
+        empty = recorder.render(away, standing[:3]).astype(np.float32)
+    finally:
+        recorder.close()
+    centre = np.abs(near - empty)[16:32, 22:42].mean()
+    assert centre > 20.0, centre  # the robot fills the middle of the frame
