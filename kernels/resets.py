@@ -237,8 +237,8 @@ def _reset_robots(
     # Height: spawn_height above the terrain under the base (or the origin's platform), and high
     # enough that every foot of the drawn pose clears the terrain under it. Without the feet,
     # scaled joints and slopes, steps or blocks under a foot left it up to 3.5 cm inside the
-    # ground, where MuJoCo Warp's heightfield collision can return metres-deep, sideways contacts
-    # (NOTES.md, "Spawn inside the terrain").
+    # ground, where MuJoCo Warp's heightfield collision can return contacts metres deep once the
+    # foot sphere's centre is below the surface (scripts/probe_hfield_contacts.py).
     z = wp.max(ground, o[2]) + init.spawn_height
     heading = wp.quat_from_axis_angle(wp.vec3(0.0, 0.0, 1.0), yaw)
     for leg in range(legs.offset.shape[0]):
