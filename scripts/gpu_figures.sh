@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The GPU figures NOTES.md reports, in parts that each fit one 10-minute device call.
-# Usage on a CUDA machine: bash scripts/gpu_figures.sh OUT_DIR [1|2|3|4|5|all|short]
+# Usage on a CUDA machine: bash scripts/gpu_figures.sh OUT_DIR [1|2|3|4|5|6|all|short]
 #   part 1: env throughput vs raw physics, GIM update, Table IV learning times, per-kernel profile
 #   part 2: cost of leg collisions, heightfield resolution and MuJoCo Warp's capacities; graph-capture tests
 #   part 3: comparisons parts 1 and 2 left across runs, each in one call: cold start-up with the
@@ -9,6 +9,8 @@
 #           sync-free update and with rsl-rl's loop
 #   part 5: what parts 3 and 4 owe on a warm machine, in one call: the GIM kernel, Table IV in both
 #           update modes, default / 0.1 m / no legs side by side (start-up pairs need part 3)
+#   part 6: what part 5 could not time: gpu_tests (the sync-free update on CUDA included), then
+#           Table IV with GIMPPO's sync-free update and with rsl-rl's loop, in one call
 set -u
 out=${1:-gpu_figures}
 part=${2:-all}
@@ -51,6 +53,11 @@ if [ "$part" = 5 ]; then
     case $v in default) extra=();; res01) extra=(--resolution 0.1);; nolegs) extra=(--no-leg-collisions);; esac
     run "bench5_$v" 60 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 150 --no-startup "${extra[@]}" --json-out "$out/bench5_$v.json"
   done
+fi
+if [ "$part" = 6 ]; then
+  run gpu_tests6 150 python -m pytest -q -x -p no:cacheprovider gpu_tests
+  run bench_learning6 200 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 3 --variants gimloco himloco himloco_tcn ppo --json-out "$out/bench_learning6.json"
+  run bench_learning6_rslrl 120 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 3 --variants gimloco himloco ppo --no-device-lr --json-out "$out/bench_learning6_rslrl.json"
 fi
 if [ "$part" = 2 ] || [ "$part" = all ]; then
   run bench_nolegs 60 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 200 --no-startup --no-leg-collisions --json-out "$out/bench_nolegs.json"
