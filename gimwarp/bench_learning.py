@@ -39,6 +39,8 @@ class BenchLearningConfig:
     device_lr: bool = True
     """GIMPPO's sync-free update; False: rsl-rl's own update loop (4 host reads per minibatch),
     to measure what the sync-free one saves."""
+    cuda_graph: bool = False
+    """Replay each minibatch step of the sync-free update as a CUDA graph (ppo.cuda_graph)."""
     json_out: str | None = None
     """Also write the table as JSON."""
 
@@ -61,6 +63,7 @@ def measure_variant(variant: str, cfg: BenchLearningConfig) -> dict:
     rcfg = rsl_rl_config(tcfg)
     rcfg["multi_gpu"] = None
     rcfg["algorithm"]["device_lr"] = cfg.device_lr
+    rcfg["algorithm"]["cuda_graph"] = cfg.cuda_graph
     alg_class, _ = resolve_class(rcfg["algorithm"])
     alg = alg_class.construct_algorithm(env.get_observations(), env, rcfg, str(device))
     alg.train_mode()
@@ -87,6 +90,7 @@ def measure_variant(variant: str, cfg: BenchLearningConfig) -> dict:
     steps = cfg.num_envs * cfg.num_steps_per_env
     return {
         "variant": variant,
+        "cuda_graph": bool(getattr(alg, "cuda_graph", False)),
         "collection_s": c,
         "learning_s": lt,
         "env_steps_per_s_total": steps / (c + lt),
@@ -102,6 +106,7 @@ def main(cfg: BenchLearningConfig) -> list[dict]:
         f"gimwarp.bench_learning  device {name}  num_envs {cfg.num_envs}  steps/env {cfg.num_steps_per_env}  "
         f"timed iterations {cfg.iterations}  torch {torch.__version__}  "
         f"update {'sync-free (GIMPPO)' if cfg.device_lr else 'rsl-rl loop'}"
+        f"{' as CUDA graphs' if cfg.cuda_graph and cfg.device_lr else ''}"
     )
     rows = []
     for variant in cfg.variants:

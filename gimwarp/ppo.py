@@ -13,11 +13,18 @@ Two changes to rsl-rl's PPO, both by extension (no fork):
 - No host reads inside the update. rsl-rl's PPO.update reads the device four times per minibatch
   (the adaptive-KL comparison, three loss `.item()`s): 80 waits per iteration, each draining the
   GPU queue, so the CPU's launch time and the GPU's work add up. Here the learning rate is a
-  float64 device tensor that fused Adam reads in place, the KL schedule is a `torch.where` on it,
+  device tensor (float32 on CUDA, float64 on the CPU) that fused Adam reads in place, the KL
+  schedule is a `torch.where` on it,
   and the losses are summed on the device and read once at the end. The arithmetic is rsl-rl's
   (the same comparisons, bounds and factors in float64); fused Adam rounds differently from the
   foreach Adam in the last bits (tests/test_ppo_update.py compares the two updates). Recurrent models,
   RND, symmetry and optimisers other than Adam/AdamW keep rsl-rl's own update.
+- Optionally (`cuda_graph`), that sync-free minibatch step replays as one CUDA graph: the step is
+  a thousand small kernels whose launches, not their work, set the learning time on a GPU. The
+  first WARMUP_MINIBATCHES minibatches run eagerly (they create Adam's state and the cuBLAS
+  handles), the next is captured; every later one copies its tensors into the captured inputs and
+  replays. Off with observation normalisation (its std is a new tensor after each update, which a
+  graph would not see), on the CPU, and with several GPUs.
 """
 
 from __future__ import annotations
@@ -31,13 +38,52 @@ from tensordict import TensorDict
 
 ESTIMATOR_LOGS = ("estimator_velocity", "estimator_swap", "velocity_error_mps")
 """What GIMPPO._update_estimator returns per minibatch; update() logs their means."""
+WARMUP_MINIBATCHES = 3
+"""Eager minibatches before the CUDA graph of the minibatch step is captured."""
+
+
+def _clone_batch(batch):
+    """A deep copy of a minibatch (the graph's fixed inputs)."""
+    copy = object.__new__(type(batch))
+    for name, value in vars(batch).items():
+        if isinstance(value, torch.Tensor | TensorDict):
+            value = value.clone()
+        elif isinstance(value, tuple) and any(isinstance(v, torch.Tensor) for v in value):
+            value = tuple(v.clone() if isinstance(v, torch.Tensor) else v for v in value)
+        setattr(copy, name, value)
+    return copy
+
+
+def _copy_batch(dst, src) -> bool:
+    """Copy src's tensors into dst's in place; False (nothing copied) where a shape differs."""
+    pairs = []
+    for name, d in vars(dst).items():
+        v = getattr(src, name)
+        if isinstance(d, tuple):
+            pairs += [(a, b) for a, b in zip(d, v, strict=True) if isinstance(a, torch.Tensor)]
+        elif isinstance(d, TensorDict):
+            pairs += [(d[k], v[k]) for k in d.keys()]
+        elif isinstance(d, torch.Tensor):
+            pairs.append((d, v))
+    if any(a.shape != b.shape for a, b in pairs):
+        return False
+    for a, b in pairs:
+        a.copy_(b)
+    return True
 
 
 class GIMPPO(PPO):
     """rsl-rl PPO + the estimator update (HIMloco's recipe), for gimwarp's env."""
 
     def __init__(
-        self, actor, critic, storage, estimator_max_grad_norm: float = 10.0, device_lr: bool = True, **kwargs
+        self,
+        actor,
+        critic,
+        storage,
+        estimator_max_grad_norm: float = 10.0,
+        device_lr: bool = True,
+        cuda_graph: bool = False,
+        **kwargs,
     ):
         super().__init__(actor, critic, storage, **kwargs)
         self.estimator = getattr(self._raw_actor, "estimator", None)
@@ -70,6 +116,31 @@ class GIMPPO(PPO):
         elif self.device_lr:
             params = list(dict.fromkeys(itertools.chain(self.actor.parameters(), self.critic.parameters())))
             self.optimizer = opt_class(params, lr=lr, **fused)
+        modules = [*self.actor.modules(), *self.critic.modules()]
+        normalised = any(type(m).__name__ == "EmpiricalNormalization" for m in modules)
+        self.cuda_graph = (
+            cuda_graph
+            and self.device_lr
+            and torch.device(self.device).type == "cuda"
+            and not self.is_multi_gpu
+            and not normalised
+        )
+        """Replay the sync-free minibatch step as a CUDA graph (see the module docstring)."""
+        self._graph: torch.cuda.CUDAGraph | None = None
+        self._graph_batch = None
+        self._eager_minibatches = 0
+        self._sums: dict[str, torch.Tensor] = {}
+        if self.cuda_graph:
+            self._capturable()
+
+    def _optimizers(self) -> list[torch.optim.Optimizer]:
+        return [self.optimizer] + ([self.estimator_optimizer] if self.estimator is not None else [])
+
+    def _capturable(self) -> None:
+        """Adam steps that a CUDA graph may capture (step counters on the device, no host reads)."""
+        for opt in self._optimizers():
+            for group in opt.param_groups:
+                group["capturable"] = True
 
     def act(self, obs: TensorDict) -> torch.Tensor:
         return super().act(obs.clone())
@@ -119,81 +190,109 @@ class GIMPPO(PPO):
     def _update_on_device(self) -> dict[str, float]:
         """The PPO epochs of rsl-rl's update (non-recurrent, no RND / symmetry), with the
         estimator step first on every minibatch, and no host read until the end."""
-        zero = torch.zeros((), device=self.device)
-        sums = {k: zero.clone() for k in ("value", "surrogate", "entropy")}
-        if self.estimator is not None:
-            sums.update({k: zero.clone() for k in ESTIMATOR_LOGS})
+        if not self._sums:
+            zero = torch.zeros((), device=self.device)
+            names = ("value", "surrogate", "entropy") + (ESTIMATOR_LOGS if self.estimator is not None else ())
+            self._sums = {k: zero.clone() for k in names}
+        for v in self._sums.values():
+            v.zero_()
         count = 0
         for batch in self.storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs):
-            if self.estimator is not None:
-                for key, value in self._update_estimator(batch.observations).items():
-                    sums[key] += value
-            if self.normalize_advantage_per_mini_batch and batch.advantages.numel() > 1:
-                with torch.no_grad():
-                    batch.advantages = (batch.advantages - batch.advantages.mean()) / (
-                        batch.advantages.std() + 1e-8
-                    )
-            with torch.amp.autocast(
-                device_type=torch.device(self.device).type,
-                enabled=self.use_mixed_precision,
-                dtype=torch.bfloat16,
-            ):
-                self.actor(
-                    batch.observations,
-                    masks=batch.masks,
-                    hidden_state=batch.hidden_states[0],
-                    stochastic_output=True,
-                )
-                log_prob = self.actor.get_output_log_prob(batch.actions)
-                values = self.critic(
-                    batch.observations, masks=batch.masks, hidden_state=batch.hidden_states[1]
-                )
-                entropy = self.actor.output_entropy
-                if self.desired_kl is not None and self.schedule == "adaptive":
-                    with torch.no_grad():
-                        kl = self.actor.get_kl_divergence(
-                            batch.old_distribution_params, self.actor.output_distribution_params
-                        )
-                        kl_mean = torch.mean(kl)
-                        if self.is_multi_gpu:
-                            torch.distributed.all_reduce(kl_mean, op=torch.distributed.ReduceOp.SUM)
-                            kl_mean /= self.gpu_world_size
-                        if self.gpu_global_rank == 0:
-                            self._adapt_learning_rate(kl_mean)
-                        if self.is_multi_gpu:
-                            torch.distributed.broadcast(self._lr, src=0)
-                advantages = batch.advantages.squeeze(-1)
-                ratio = torch.exp(log_prob - batch.old_actions_log_prob.squeeze(-1))
-                clipped = torch.clamp(ratio, 1.0 - self.clip_param, 1.0 + self.clip_param)
-                surrogate_loss = torch.max(-advantages * ratio, -advantages * clipped).mean()
-                if self.use_clipped_value_loss:
-                    value_clipped = batch.values + (values - batch.values).clamp(
-                        -self.clip_param, self.clip_param
-                    )
-                    value_loss = torch.max(
-                        (values - batch.returns).pow(2), (value_clipped - batch.returns).pow(2)
-                    ).mean()
-                else:
-                    value_loss = (batch.returns - values).pow(2).mean()
-                entropy_mean = entropy.mean()
-                loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy_mean
-            self.optimizer.zero_grad()
-            loss.backward()
-            if self.is_multi_gpu:
-                self.reduce_parameters()
-            torch.nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
-            torch.nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
-            self.optimizer.step()
-            sums["value"] += value_loss.detach()
-            sums["surrogate"] += surrogate_loss.detach()
-            sums["entropy"] += entropy_mean.detach()
+            if self.cuda_graph:
+                self._graph_step(batch)
+            else:
+                self._minibatch_step(batch, self._sums)
             count += 1
         obs = self.storage.observations.flatten(0, 1)
         self.actor.update_normalization(obs)
         self.critic.update_normalization(obs)
         self.storage.clear()
         self.learning_rate = float(self._lr)  # the one host read, for the runner's log
-        return {k: float(v) / max(count, 1) for k, v in sums.items()}
+        return {k: float(v) / max(count, 1) for k, v in self._sums.items()}
+
+    def _graph_step(self, batch) -> None:
+        """One minibatch step: eager during the warm-up, then captured once and replayed."""
+        if self._graph is None and self._eager_minibatches < WARMUP_MINIBATCHES:
+            self._minibatch_step(batch, self._sums)
+            self._eager_minibatches += 1
+            return
+        if self._graph is None:
+            self._graph_batch = _clone_batch(batch)
+            self._graph = self._capture(lambda: self._minibatch_step(self._graph_batch, self._sums))
+        elif not _copy_batch(self._graph_batch, batch):
+            self._minibatch_step(batch, self._sums)  # a minibatch of another size: eager
+            return
+        self._graph.replay()
+
+    @staticmethod
+    def _capture(step) -> torch.cuda.CUDAGraph:
+        """A CUDA graph of `step` (recorded, not run: replay it to run it)."""
+        graph = torch.cuda.CUDAGraph()
+        with torch.cuda.graph(graph):
+            step()
+        return graph
+
+    def _minibatch_step(self, batch, sums: dict[str, torch.Tensor]) -> None:
+        """The estimator step, then PPO's, on one minibatch; the losses are added to `sums` in
+        place. No host reads, and no writes to `batch` (a captured graph's inputs)."""
+        if self.estimator is not None:
+            for key, value in self._update_estimator(batch.observations).items():
+                sums[key] += value
+        advantages = batch.advantages
+        if self.normalize_advantage_per_mini_batch and advantages.numel() > 1:
+            with torch.no_grad():
+                advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+        with torch.amp.autocast(
+            device_type=torch.device(self.device).type,
+            enabled=self.use_mixed_precision,
+            dtype=torch.bfloat16,
+        ):
+            self.actor(
+                batch.observations,
+                masks=batch.masks,
+                hidden_state=batch.hidden_states[0],
+                stochastic_output=True,
+            )
+            log_prob = self.actor.get_output_log_prob(batch.actions)
+            values = self.critic(batch.observations, masks=batch.masks, hidden_state=batch.hidden_states[1])
+            entropy = self.actor.output_entropy
+            if self.desired_kl is not None and self.schedule == "adaptive":
+                with torch.no_grad():
+                    kl = self.actor.get_kl_divergence(
+                        batch.old_distribution_params, self.actor.output_distribution_params
+                    )
+                    kl_mean = torch.mean(kl)
+                    if self.is_multi_gpu:
+                        torch.distributed.all_reduce(kl_mean, op=torch.distributed.ReduceOp.SUM)
+                        kl_mean /= self.gpu_world_size
+                    if self.gpu_global_rank == 0:
+                        self._adapt_learning_rate(kl_mean)
+                    if self.is_multi_gpu:
+                        torch.distributed.broadcast(self._lr, src=0)
+            advantages = advantages.squeeze(-1)
+            ratio = torch.exp(log_prob - batch.old_actions_log_prob.squeeze(-1))
+            clipped = torch.clamp(ratio, 1.0 - self.clip_param, 1.0 + self.clip_param)
+            surrogate_loss = torch.max(-advantages * ratio, -advantages * clipped).mean()
+            if self.use_clipped_value_loss:
+                change = (values - batch.values).clamp(-self.clip_param, self.clip_param)
+                value_clipped = batch.values + change
+                value_loss = torch.max(
+                    (values - batch.returns).pow(2), (value_clipped - batch.returns).pow(2)
+                ).mean()
+            else:
+                value_loss = (batch.returns - values).pow(2).mean()
+            entropy_mean = entropy.mean()
+            loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy_mean
+        self.optimizer.zero_grad()
+        loss.backward()
+        if self.is_multi_gpu:
+            self.reduce_parameters()
+        torch.nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
+        torch.nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
+        self.optimizer.step()
+        sums["value"] += value_loss.detach()
+        sums["surrogate"] += surrogate_loss.detach()
+        sums["entropy"] += entropy_mean.detach()
 
     def _update_estimator(self, obs: TensorDict) -> dict[str, torch.Tensor]:
         for group in self.estimator_optimizer.param_groups:
@@ -243,4 +342,8 @@ class GIMPPO(PPO):
                         state = opt.state.get(p, {})
                         if "step" in state:
                             state["step"] = state["step"].to(device=p.device, dtype=torch.float32)
+        if self.cuda_graph:
+            # The loaded optimiser state lives in new tensors: capture again, from a new warm-up.
+            self._capturable()
+            self._graph, self._graph_batch, self._eager_minibatches = None, None, 0
         return result

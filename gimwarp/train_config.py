@@ -53,6 +53,9 @@ class PPOConfig:
     """Minibatches per epoch."""
     max_grad_norm: float = 1.0
     """Gradient-norm clip of actor and critic."""
+    cuda_graph: bool = False
+    """Replay each PPO minibatch step (estimator + PPO, forward, backward, Adam) as one CUDA graph
+    on a single GPU (gimwarp.ppo); off until its GPU timing is measured. No effect on the CPU."""
 
 
 @dataclass

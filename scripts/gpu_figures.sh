@@ -10,7 +10,8 @@
 #   part 5: what parts 3 and 4 owe on a warm machine, in one call: the GIM kernel, Table IV in both
 #           update modes, default / 0.1 m / no legs side by side (start-up pairs need part 3)
 #   part 6: what part 5 could not time: gpu_tests (the sync-free update on CUDA included), then
-#           Table IV with GIMPPO's sync-free update and with rsl-rl's loop, in one call
+#           Table IV with GIMPPO's sync-free update, with rsl-rl's loop and with the update's
+#           minibatch step replayed as a CUDA graph, in one call
 set -u
 out=${1:-gpu_figures}
 part=${2:-all}
@@ -58,6 +59,7 @@ if [ "$part" = 6 ]; then
   run gpu_tests6 150 python -m pytest -q -x -p no:cacheprovider gpu_tests
   run bench_learning6 200 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 3 --variants gimloco himloco himloco_tcn ppo --json-out "$out/bench_learning6.json"
   run bench_learning6_rslrl 120 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 3 --variants gimloco himloco ppo --no-device-lr --json-out "$out/bench_learning6_rslrl.json"
+  run bench_learning6_graph 150 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 3 --variants gimloco himloco himloco_tcn ppo --cuda-graph --json-out "$out/bench_learning6_graph.json"
 fi
 if [ "$part" = 2 ] || [ "$part" = all ]; then
   run bench_nolegs 60 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 200 --no-startup --no-leg-collisions --json-out "$out/bench_nolegs.json"

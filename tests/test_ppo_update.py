@@ -110,6 +110,38 @@ def test_sync_free_update_runs_on_the_device_after_a_resume(device):
     run_update_on(device)
 
 
+def params_after_updates(device: str, cuda_graph: bool, updates: int = 3) -> torch.Tensor:
+    """Actor and critic parameters after a few sync-free updates from a fixed start (random
+    rollouts), with or without the CUDA-graph replay of the minibatch step."""
+    actor, obs = make_actor("gimloco")
+    critic = MLPModel(obs, {"critic": ["critic"]}, "critic", 1, hidden_dims=(64, 64))
+    actor, critic, obs = actor.to(device), critic.to(device), obs.to(device)
+    storage = RolloutStorage("rl", N, STEPS, obs, [NUM_ACTIONS], device)
+    ppo = GIMPPO(
+        actor,
+        critic,
+        storage,
+        num_learning_epochs=2,
+        num_mini_batches=2,
+        device=device,
+        cuda_graph=cuda_graph,
+    )
+    assert ppo.cuda_graph == cuda_graph
+    gen = torch.Generator(device=device).manual_seed(1)
+    torch.manual_seed(2)
+    for _ in range(updates):
+        for _ in range(STEPS):
+            ppo.act(obs.clone())
+            rewards = torch.randn(N, generator=gen, device=device)
+            ppo.process_env_step(obs, rewards, torch.zeros(N, dtype=torch.long, device=device), {})
+        ppo.compute_returns(obs)
+        losses = ppo.update()
+        assert all(torch.isfinite(torch.tensor(v)) for v in losses.values())
+    if cuda_graph:
+        assert ppo._graph is not None
+    return torch.cat([p.detach().flatten() for p in [*actor.parameters(), *critic.parameters()]])
+
+
 def run_update_on(device: str) -> None:
     actor, obs = make_actor("gimloco")
     critic = MLPModel(obs, {"critic": ["critic"]}, "critic", 1, hidden_dims=(64, 64))
@@ -140,3 +172,68 @@ def run_update_on(device: str) -> None:
     other = fresh()
     other.load(saved, None, strict=True)
     assert all(torch.isfinite(torch.tensor(v)) for v in one_update(other).values())
+
+
+class _ReplayByCalling:
+    """Stands in for a CUDA graph on the CPU: capture records the step, replay runs it again on
+    the captured inputs, as a graph replays its kernels on their fixed buffers."""
+
+    def __init__(self, step):
+        self.step, self.replays = step, 0
+
+    def replay(self):
+        self.replays += 1
+        self.step()
+
+
+def test_graph_replay_path_is_the_eager_update_bit_for_bit(monkeypatch):
+    """The CUDA-graph orchestration (warm-up, capture, copying each minibatch into the captured
+    inputs, replay) on the CPU, with the graph replaced by a re-run of the captured step: equal to
+    the eager update to the bit, so the step reads only its inputs and writes none of them.
+    gpu_tests/test_ppo_cuda.py replays a real graph."""
+    import gimwarp.ppo as ppo_mod
+
+    _, ref_lrs, ref_params, _ = _train("gimloco", device_lr=True)
+    monkeypatch.setattr(ppo_mod.GIMPPO, "_capture", staticmethod(_ReplayByCalling))
+    original = ppo_mod.GIMPPO.__init__
+
+    def graph_on(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        self.cuda_graph = True  # the CPU normally turns it off
+
+    monkeypatch.setattr(ppo_mod.GIMPPO, "__init__", graph_on)
+    _, lrs, params, ppo = _train("gimloco", device_lr=True)
+    assert ppo._graph is not None and ppo._graph.replays == 4 * 2 * 2 - ppo_mod.WARMUP_MINIBATCHES
+    assert lrs == ref_lrs
+    assert torch.equal(params, ref_params)
+
+
+def test_a_minibatch_of_another_shape_is_not_copied():
+    from gimwarp.ppo import _clone_batch, _copy_batch
+
+    obs = fake_obs()
+    batch = RolloutStorage.Batch(
+        observations=obs, actions=torch.randn(N, 12), old_distribution_params=(torch.randn(N, 12),)
+    )
+    static = _clone_batch(batch)
+    assert static.observations is not obs and torch.equal(static.observations["gim"], obs["gim"])
+    other = RolloutStorage.Batch(
+        observations=fake_obs(seed=3),
+        actions=torch.randn(N, 12),
+        old_distribution_params=(torch.randn(N, 12),),
+    )
+    assert _copy_batch(static, other)
+    assert torch.equal(static.observations["gim"], other.observations["gim"])
+    assert torch.equal(static.old_distribution_params[0], other.old_distribution_params[0])
+    smaller = RolloutStorage.Batch(
+        observations=fake_obs()[:4], actions=torch.randn(4, 12), old_distribution_params=(torch.randn(4, 12),)
+    )
+    before = static.actions.clone()
+    assert not _copy_batch(static, smaller) and torch.equal(static.actions, before)
+
+
+def test_cuda_graph_is_off_on_the_cpu():
+    actor, obs = make_actor("gimloco")
+    critic = MLPModel(obs, {"critic": ["critic"]}, "critic", 1, hidden_dims=(64, 64))
+    storage = RolloutStorage("rl", N, STEPS, obs, [NUM_ACTIONS], "cpu")
+    assert not GIMPPO(actor, critic, storage, cuda_graph=True).cuda_graph
