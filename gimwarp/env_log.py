@@ -118,11 +118,7 @@ class EnvLogMixin:
         for k in self._CURRICULUM_STATE:
             getattr(self, k).assign(state[k])
         self._start_all_episodes()
-        # The restart is not part of any logged interval.
-        self.log_sums.zero_()
-        self.log_counts.zero_()
-        self.counters.zero_()
-        self.capacity_peak.zero_()
+        self._clear_log_accumulators()  # the restart is not part of any logged interval
         self._steps_since_log = 0
         self._running_at_last_log = wp.to_torch(self.episode_sums).sum(dim=0).clone()
 
@@ -177,8 +173,12 @@ class EnvLogMixin:
                 self._command_curriculum(
                     sums[lin] / float(scales[lin]) / self.max_episode_length / episodes, counts[0] > 0
                 )
-            self.log_sums.zero_()
-            self.log_counts.zero_()
-            self.counters.zero_()
-            self.capacity_peak.zero_()
+            self._clear_log_accumulators()
         return out
+
+    def _clear_log_accumulators(self) -> None:
+        """Start a new log interval: the finished-episode sums, counters and capacity peaks."""
+        self.log_sums.zero_()
+        self.log_counts.zero_()
+        self.counters.zero_()
+        self.capacity_peak.zero_()

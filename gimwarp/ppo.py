@@ -334,8 +334,7 @@ class GIMPPO(PPO):
             # and put back fused Adam, whose step counters live on the parameters' device.
             self._lr.fill_(float(self.optimizer.param_groups[0]["lr"]))
             self.learning_rate = float(self._lr)
-            optimizers = [self.optimizer] + ([self.estimator_optimizer] if self.estimator is not None else [])
-            for opt in optimizers:
+            for opt in self._optimizers():
                 for group in opt.param_groups:
                     group.update(lr=self._lr, fused=True, foreach=None)
                     for p in group["params"]:

@@ -91,32 +91,18 @@ def test_an_episode_that_began_part_way_is_asked_for_its_own_time(device):
     origin = np.zeros((2, 3), F)
     base_pos = np.array([[2.5, 0.0, 0.0]] * 2, F)
     command = np.array([[1.0, 0.0, 0.0]] * 2, F)
-    given_out = []
-    got = _update_levels(
-        device,
-        np.ones(2),
-        base_pos,
-        origin,
-        command,
-        np.array([3, 3]),
-        given_s=np.array([EPISODE_S, 4.0]),
-        given_out=given_out,
-    )
-    assert got.tolist() == [2, 3]
-    assert given_out[0].tolist() == [EPISODE_S, EPISODE_S]  # the next episodes are whole
-    # not done: neither the level nor the given time moves
-    given_out = []
-    got = _update_levels(
-        device,
-        np.zeros(2),
-        base_pos,
-        origin,
-        command,
-        np.array([3, 3]),
-        given_s=np.array([EPISODE_S, 4.0]),
-        given_out=given_out,
-    )
-    assert got.tolist() == [3, 3] and given_out[0].tolist() == [EPISODE_S, 4.0]
+    given_s = np.array([EPISODE_S, 4.0])
+    cases = [
+        (np.ones(2), [2, 3], [EPISODE_S, EPISODE_S]),  # done: the next episodes are whole
+        (np.zeros(2), [3, 3], [EPISODE_S, 4.0]),  # not done: neither the level nor the time moves
+    ]
+    for done, levels, given_after in cases:
+        given_out = []
+        got = _update_levels(
+            device, done, base_pos, origin, command, np.array([3, 3]), given_s=given_s, given_out=given_out
+        )
+        assert got.tolist() == levels
+        assert given_out[0].tolist() == given_after
 
 
 def test_terrain_levels_match_numpy(device):

@@ -4,6 +4,7 @@ import pytest
 import torch
 from rsl_rl.models import MLPModel
 from rsl_rl.storage import RolloutStorage
+from tensordict import TensorDict
 
 from gimwarp.ppo import GIMPPO
 from tests.test_models import GAUSSIAN, NUM_ACTIONS, N, fake_obs, make_actor
@@ -110,68 +111,56 @@ def test_sync_free_update_runs_on_the_device_after_a_resume(device):
     run_update_on(device)
 
 
-def params_after_updates(device: str, cuda_graph: bool, updates: int = 3) -> torch.Tensor:
-    """Actor and critic parameters after a few sync-free updates from a fixed start (random
-    rollouts), with or without the CUDA-graph replay of the minibatch step."""
+def _gimloco_ppo(device: str, **kwargs) -> tuple[GIMPPO, TensorDict]:
+    """A fresh GIMPPO on a gimloco actor (the same start every call) and the observation it acts on."""
     actor, obs = make_actor("gimloco")
     critic = MLPModel(obs, {"critic": ["critic"]}, "critic", 1, hidden_dims=(64, 64))
     actor, critic, obs = actor.to(device), critic.to(device), obs.to(device)
     storage = RolloutStorage("rl", N, STEPS, obs, [NUM_ACTIONS], device)
-    ppo = GIMPPO(
-        actor,
-        critic,
-        storage,
-        num_learning_epochs=2,
-        num_mini_batches=2,
-        device=device,
-        cuda_graph=cuda_graph,
-    )
+    return GIMPPO(actor, critic, storage, num_mini_batches=2, device=device, **kwargs), obs
+
+
+def _rollout_and_update(ppo: GIMPPO, obs: TensorDict, gen: torch.Generator) -> dict[str, float]:
+    """One rollout of STEPS random-reward steps on a fixed observation, then one update; every
+    logged loss finite."""
+    device = obs.device
+    for _ in range(STEPS):
+        ppo.act(obs.clone())
+        rewards = torch.randn(N, generator=gen, device=device)
+        ppo.process_env_step(obs, rewards, torch.zeros(N, dtype=torch.long, device=device), {})
+    ppo.compute_returns(obs)
+    losses = ppo.update()
+    assert all(torch.isfinite(torch.tensor(v)) for v in losses.values())
+    return losses
+
+
+def params_after_updates(device: str, cuda_graph: bool, updates: int = 3) -> torch.Tensor:
+    """Actor and critic parameters after a few sync-free updates from a fixed start (random
+    rollouts), with or without the CUDA-graph replay of the minibatch step."""
+    ppo, obs = _gimloco_ppo(device, num_learning_epochs=2, cuda_graph=cuda_graph)
     assert ppo.cuda_graph == cuda_graph
     gen = torch.Generator(device=device).manual_seed(1)
     torch.manual_seed(2)
     for _ in range(updates):
-        for _ in range(STEPS):
-            ppo.act(obs.clone())
-            rewards = torch.randn(N, generator=gen, device=device)
-            ppo.process_env_step(obs, rewards, torch.zeros(N, dtype=torch.long, device=device), {})
-        ppo.compute_returns(obs)
-        losses = ppo.update()
-        assert all(torch.isfinite(torch.tensor(v)) for v in losses.values())
+        _rollout_and_update(ppo, obs, gen)
     if cuda_graph:
         assert ppo._graph is not None
-    return torch.cat([p.detach().flatten() for p in [*actor.parameters(), *critic.parameters()]])
+    return torch.cat([p.detach().flatten() for p in [*ppo.actor.parameters(), *ppo.critic.parameters()]])
 
 
 def run_update_on(device: str) -> None:
-    actor, obs = make_actor("gimloco")
-    critic = MLPModel(obs, {"critic": ["critic"]}, "critic", 1, hidden_dims=(64, 64))
-    actor, critic, obs = actor.to(device), critic.to(device), obs.to(device)
-
-    def fresh():
-        storage = RolloutStorage("rl", N, STEPS, obs, [NUM_ACTIONS], device)
-        return GIMPPO(actor, critic, storage, num_learning_epochs=1, num_mini_batches=2, device=device)
-
-    def one_update(ppo):
-        gen = torch.Generator(device=device).manual_seed(1)
-        for _ in range(STEPS):
-            ppo.act(obs.clone())
-            rewards = torch.randn(N, generator=gen, device=device)
-            ppo.process_env_step(obs, rewards, torch.zeros(N, dtype=torch.long, device=device), {})
-        ppo.compute_returns(obs)
-        return ppo.update()
-
-    ppo = fresh()
+    ppo, obs = _gimloco_ppo(device, num_learning_epochs=1)
     assert ppo.device_lr and ppo._lr.device.type == torch.device(device).type
-    assert all(torch.isfinite(torch.tensor(v)) for v in one_update(ppo).values())
+    _rollout_and_update(ppo, obs, torch.Generator(device=device).manual_seed(1))
     saved = ppo.save()
     for key in ("optimizer_state_dict", "estimator_optimizer_state_dict"):
         for group in saved[key]["param_groups"]:
             group.update(lr=float(group["lr"]), fused=None)
         for state in saved[key]["state"].values():
             state["step"] = state["step"].cpu()
-    other = fresh()
+    other, obs = _gimloco_ppo(device, num_learning_epochs=1)
     other.load(saved, None, strict=True)
-    assert all(torch.isfinite(torch.tensor(v)) for v in one_update(other).values())
+    _rollout_and_update(other, obs, torch.Generator(device=device).manual_seed(1))
 
 
 class _ReplayByCalling:

@@ -180,7 +180,7 @@ def test_the_callers_commit_names_the_run(monkeypatch):
     """On the GPU machine the tree's .git can lag the files that travelled: GIMWARP_COMMIT wins."""
     import warp as wp
 
-    from gimwarp.evaluate import git_commit
+    from gimwarp.config_io import git_commit
 
     monkeypatch.setenv("GIMWARP_COMMIT", "abc1234")
     assert train.run_info(wp.get_device("cpu"), 1)["commit"] == "abc1234"
