@@ -3,8 +3,10 @@ the default grid, on the CPU: the evidence for the spawn rule in kernels/resets.
 
     python scripts/probe_hfield_contacts.py [--num-envs 256] [--depth 0.025]
 
-Every env is reset at a random terrain level (the env's own reset: random pose, xy and yaw), then
-its base is lowered until its lowest foot sphere is `depth` inside the terrain under its centre.
+Every env is reset at a random terrain level (the env's own reset: random pose, xy and yaw); the
+script counts the envs that diverge in one env step from there (zero actions). Then, from the same
+reset states, each base is lowered until its lowest foot sphere is `depth` inside the terrain
+under its centre.
 Both engines compute the contacts of these same states (mj_forward / mujoco_warp.forward, same
 model); the script counts the envs where MuJoCo Warp returns a contact deeper than 10 x the deepest
 C contact of that env, or a foot contact whose normal is closer to horizontal than 60 degrees where
@@ -16,6 +18,7 @@ import argparse
 import mujoco
 import mujoco_warp as mjw
 import numpy as np
+import torch
 import warp as wp
 
 from assets import go2
@@ -38,6 +41,9 @@ def main() -> None:
     feet = [m.geom(name).id for name in go2.FOOT_GEOMS]
     radius = float(m.geom_size[feet[0]][0])
     qpos = env.d.qpos.numpy().astype(np.float64)
+    # First, the reset as it is: how many of these envs diverge in their first step (zero actions).
+    env.step(torch.zeros((n, 12), device=env.device))
+    print(f"{n} envs reset at random levels: {int(env.counters.numpy()[0])} diverged in the first step")
     data = mujoco.MjData(m)
     c_deepest, c_sideways = np.zeros(n), np.zeros(n, bool)
     for e in range(n):
