@@ -1,7 +1,7 @@
 """A sphere whose centre is just below a heightfield's surface: contact depths of MuJoCo Warp
 against C MuJoCo, with nothing of this project (a standalone report for MuJoCo Warp).
 
-    python scripts/repro_mjw_hfield_depth.py [--spheres 400] [--below 0.003]
+    python scripts/repro_mjw_hfield_depth.py [--spheres 400] [--below 0.003] [--no-native-ccd] [--margin M]
 
 A 2 x 2 m heightfield of 41 x 41 samples (0.05 m) with random heights up to 0.2 m, and `spheres`
 free spheres of radius 0.022 m at random xy, each placed so that its centre is `below` m under the
@@ -59,12 +59,18 @@ def main() -> None:
         "--below", type=float, default=0.003, help="sphere centre this far under the surface, m"
     )
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-native-ccd", action="store_true", help="set mjDSBL_NATIVECCD")
+    parser.add_argument("--margin", type=float, default=0.0, help="sphere margin (and gap), m")
     args = parser.parse_args()
     wp.config.quiet = True
     rng = np.random.default_rng(args.seed)
     size, top, n = 2.0, 0.2, 41
     heights = rng.uniform(0.0, top, (n, n))
     m = model(heights, size, top)
+    if args.no_native_ccd:
+        m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_NATIVECCD
+    ball = m.geom("ball").id
+    m.geom_margin[ball] = m.geom_gap[ball] = args.margin
     xy = rng.uniform(-0.8, 0.8, (args.spheres, 2))
     qpos = np.zeros((args.spheres, 7))
     qpos[:, :2] = xy
