@@ -7,8 +7,9 @@ Per rollout step, for each num_envs:
   captured graph of --graph-steps updates, and eagerly, to show the launch overhead), with the
   effective bandwidth of the bytes it must move;
 - stacking a 6-step history for an MLP (HIMloco's torch.cat of the (N, 6*45) buffer per step);
-- with --compare-previous (default), the generic kernel (runtime dim and window, the previous
-  default) on an observer like it, timed the same way, and the default's speed-up over it.
+- with --compare-previous (default), the other window kernels on observers like it, timed the same
+  way: the generic kernel (runtime dim and window), the unrolled kernel whose threads store their
+  own states (the default before the tiled store) and, on CUDA, the tiled one with other blocks.
 Per learning minibatch (PPO: 4096 envs * 24 steps / 4 minibatches by default), forward + backward:
 - a TCN encoder over a 50-step history (RMA-style adaptation module: per-step linear 45 -> 32,
   three 1-D convolutions, linear -> 19), which must be recomputed on every minibatch;
@@ -25,7 +26,7 @@ import time
 import torch
 import warp as wp
 
-from kernels.gim import GIMObserver, encode_window_per_channel
+from kernels.gim import TILE_BLOCK, GIMObserver, _WindowLauncher, encode_window_per_channel
 
 NUM_CHANNELS = 45
 LATENT = 19  # HIMloco: 3 velocity + 16 latent
@@ -61,9 +62,22 @@ def _time_update(update, device: wp.Device, steps: int) -> tuple[float, float]:
     return graph, eager
 
 
-def bench_gim(num_envs: int, device: wp.Device, steps: int, dim: int, window: int) -> tuple[float, float]:
-    """(seconds per update in a graph or loop, seconds per eager update)."""
+def bench_gim(
+    num_envs: int,
+    device: wp.Device,
+    steps: int,
+    dim: int,
+    window: int,
+    tiled: bool | None = None,
+    block_dim: int = TILE_BLOCK,
+) -> tuple[float, float]:
+    """(seconds per update in a graph or loop, seconds per eager update); tiled / block_dim pick
+    the window kernel's state store (the observer's default: tiled on CUDA, TILE_BLOCK threads)."""
     ob = GIMObserver(num_envs, NUM_CHANNELS, dim=dim, window=window, device=device)
+    if tiled is not None:
+        ob._window = _WindowLauncher(
+            ob.weights, ob._reset_weights, ob._reset_fill, ob._ring, ob._ctrl, ob._state, tiled, block_dim
+        )
     obs = torch.randn((num_envs, NUM_CHANNELS), device=wp.device_to_torch(device))
     return _time_update(lambda: ob.update(obs), device, steps)
 
@@ -179,7 +193,9 @@ class BenchGIMConfig:
     physics_mjcf: str | None = None
     """Also time raw mujoco_warp.step of this MJCF (e.g. assets/go2/go2.xml) per num_envs."""
     compare_previous: bool = True
-    """Also time the generic GIM kernel (runtime dim and window), the previous default."""
+    """Also time the other window kernels: the generic one (runtime dim and window), the unrolled
+    one storing each state from its own thread (the default before the tiled store), and the tiled
+    one with other block sizes."""
 
 
 def main(args: BenchGIMConfig) -> None:
@@ -217,17 +233,27 @@ def main(args: BenchGIMConfig) -> None:
             f"(GIM update: inside a CUDA graph of {args.graph_steps} updates; eager: one wp.launch per step)"
         )
     if args.compare_previous:
-        # Rows labelled "previous", so that each num_envs still has one row starting with its number.
+        # Rows labelled by kernel, so that each num_envs still has one row starting with its number.
+        others = [("generic", None), ("thread", (False, TILE_BLOCK))]
+        if device.is_cuda:
+            others += [(f"tile{b}", (True, b)) for b in (64, 256) if b != TILE_BLOCK]
         print()
-        print("GIM update with the generic kernel (previous default; runtime dim and window) (us)")
+        print(
+            "GIM update with the other kernels (us): generic = runtime dim and window; thread = "
+            "unrolled, each thread storing its own state; tileN = tiled store, N threads per block"
+        )
         header = f"{'kernel':>9} | {'num_envs':>8} | {'GIM update':>10} | {'GIM eager':>9} | {'GIM GB/s':>8}"
         print(header + " | speed-up")
-        for n in args.num_envs:
-            prev, eager = bench_gim_previous(n, device, args.graph_steps, args.dim, args.window)
-            gbs = n * NUM_CHANNELS * bytes_per / prev / 1e9
-            row = f"{'previous':>9} | {n:>8} | {prev * 1e6:>10.1f} | {eager * 1e6:>9.1f} | {gbs:>8.1f}"
-            print(row + f" | {prev / current[n]:>7.2f}x")
-        print("(speed-up: previous / current GIM update, same observer arrays and bytes)")
+        for label, kind in others:
+            for n in args.num_envs:
+                if kind is None:
+                    t, eager = bench_gim_previous(n, device, args.graph_steps, args.dim, args.window)
+                else:
+                    t, eager = bench_gim(n, device, args.graph_steps, args.dim, args.window, *kind)
+                gbs = n * NUM_CHANNELS * bytes_per / t / 1e9
+                row = f"{label:>9} | {n:>8} | {t * 1e6:>10.1f} | {eager * 1e6:>9.1f} | {gbs:>8.1f}"
+                print(row + f" | {t / current[n]:>7.2f}x")
+        print("(speed-up: that kernel's time / the default's, same observer arrays and bytes)")
 
     torch.manual_seed(0)
     mb = args.minibatch

@@ -208,12 +208,65 @@ def _window_types(dim: int, window: int) -> tuple[type, type]:
     return column, wp.types.matrix(shape=(dim, window), dtype=wp.float32)
 
 
+# Threads per block of the tiled window kernel on CUDA (its state tile is dim x this, in shared memory).
+TILE_BLOCK = 128
+
+
 @functools.cache
-def _encode_window_for(dim: int, window: int) -> wp.Kernel:
+def _encode_window_for(dim: int, window: int, tiled: bool = False) -> wp.Kernel:
     """The window update compiled for one (dim, window): its own small Warp module (built once per
-    process, then served by the kernel cache). Closure constants make the loops unroll."""
+    process, then served by the kernel cache). Closure constants make the loops unroll.
+
+    ``tiled``: the block's states go out through a shared-memory tile (launch with
+    wp.launch_tiled). A thread's state is dim consecutive floats, so thread-per-row stores leave
+    each store instruction of a warp scattered over 32 * dim floats (dim partial writes per line);
+    the tile's store writes the block's rows as one contiguous run instead. Same math, same bits.
+    """
     nhist = window - 1
     column, table = _window_types(dim, window)
+
+    @wp.func
+    def advance(
+        i: int,
+        obs: wp.array(dtype=wp.float32),
+        weights: wp.array(dtype=table),
+        reset_weights: wp.array(dtype=column),
+        reset_fill: wp.float32,
+        zero: wp.float32,
+        ring_out: wp.array2d(dtype=wp.float32),
+        ctrl_out: wp.array(dtype=wp.uint16),
+    ) -> column:
+        """One step of (env, channel) ``i``: updates its ring and control word, returns its state."""
+        y = obs[i]
+        word = int(ctrl_out[i])
+        head = word & _HEAD_MASK
+        acc = column()
+        if word & _RESET_BIT:
+            fill = y * reset_fill
+            for a in range(nhist):
+                ring_out[a, i] = fill
+            acc = reset_weights[0] * y
+        else:
+            W = weights[0]
+            for j in range(dim):
+                acc[j] = W[j, 0] * y + zero
+            slot = head
+            for a in range(1, window):
+                slot -= 1
+                if slot < 0:
+                    slot += nhist
+                # The clamp is a no-op that lets the compiler drop the negative-index wrap.
+                r = ring_out[wp.max(slot, 0), i]
+                for j in range(dim):
+                    acc[j] = acc[j] + W[j, a] * r
+        if nhist > 0:
+            # The oldest observation has just been used for the last time: o_t takes its slot.
+            ring_out[head, i] = y
+            head += 1
+            if head == nhist:
+                head = 0
+        ctrl_out[i] = wp.uint16(head)
+        return acc
 
     def _encode_window(
         # in
@@ -242,40 +295,37 @@ def _encode_window_for(dim: int, window: int) -> wp.Kernel:
         fma(y, W0, W1 r1)), one rounding off the generic kernel.
         """
         i = wp.max(wp.tid(), 0)  # provably non-negative: no negative-index wrap on any access
-        y = obs[i]
-        word = int(ctrl_out[i])
-        head = word & _HEAD_MASK
-        if word & _RESET_BIT:
-            fill = y * reset_fill
-            for a in range(nhist):
-                ring_out[a, i] = fill
-            state_out[i] = reset_weights[0] * y
-        else:
-            W = weights[0]
-            acc = column()
-            for j in range(dim):
-                acc[j] = W[j, 0] * y + zero
-            slot = head
-            for a in range(1, window):
-                slot -= 1
-                if slot < 0:
-                    slot += nhist
-                # The clamp is a no-op that lets the compiler drop the negative-index wrap.
-                r = ring_out[wp.max(slot, 0), i]
-                for j in range(dim):
-                    acc[j] = acc[j] + W[j, a] * r
-            state_out[i] = acc
-        if nhist > 0:
-            # The oldest observation has just been used for the last time: o_t takes its slot.
-            ring_out[head, i] = y
-            head += 1
-            if head == nhist:
-                head = 0
-        ctrl_out[i] = wp.uint16(head)
+        state_out[i] = advance(i, obs, weights, reset_weights, reset_fill, zero, ring_out, ctrl_out)
+
+    def _encode_window_tiled(
+        # in
+        obs: wp.array(dtype=wp.float32),
+        weights: wp.array(dtype=table),
+        reset_weights: wp.array(dtype=column),
+        reset_fill: wp.float32,
+        zero: wp.float32,
+        size: int,
+        # out
+        ring_out: wp.array2d(dtype=wp.float32),
+        ctrl_out: wp.array(dtype=wp.uint16),
+        state_out: wp.array2d(dtype=wp.float32),
+    ):
+        """_encode_window with the block's states stored as one tile; state_out is (N*C, dim) and
+        ``size`` is N*C (the last block's extra threads only take part in the tile store, whose
+        bounds check drops their rows)."""
+        block, lane = wp.tid()
+        first = wp.max(block, 0) * wp.block_dim()
+        i = first + lane
+        acc = column()
+        if i < size:
+            acc = advance(i, obs, weights, reset_weights, reset_fill, zero, ring_out, ctrl_out)
+        # (dim, block) -> (block, dim): row r is the state of (env, channel) first + r
+        wp.tile_store(state_out, wp.tile_transpose(wp.tile(acc)), offset=(first, 0))
 
     return wp.kernel(
-        _encode_window,
-        name="_encode_window",  # the key the profiler reports; the module is named after its hash
+        _encode_window_tiled if tiled else _encode_window,
+        # the key the profiler reports; the module is named after its hash
+        name="_encode_window_tiled" if tiled else "_encode_window",
         module="unique",
         module_options={"max_unroll": MAX_UNROLLED_LOOP},
         enable_backward=False,
@@ -414,7 +464,13 @@ class _WindowLauncher:
     """The window update for one set of observer arrays (shapes as GIMObserver documents): the
     kernel for their (dim, window) and its zero-copy views of them, made once (each view costs a
     few us of Python); each call is one launch. Beyond the unrolling bounds it runs the generic
-    kernel on the arrays themselves."""
+    kernel on the arrays themselves.
+
+    ``tiled``: store the states through a shared-memory tile (_encode_window_for); None: on CUDA,
+    where it makes the stores contiguous, not on the CPU, whose blocks are one thread unless
+    ``wp.config.enable_cpu_blocks`` is set (the tests set it to run the tiled kernel there).
+    ``block_dim``: threads per block of the tiled kernel (one on the CPU without CPU blocks).
+    """
 
     def __init__(
         self,
@@ -424,10 +480,16 @@ class _WindowLauncher:
         ring_out: wp.array,
         ctrl_out: wp.array,
         state_out: wp.array,
+        tiled: bool | None = None,
+        block_dim: int = TILE_BLOCK,
     ):
         dim, window = weights.shape
+        device = state_out.device
         self.arrays = (weights, reset_weights, float(reset_fill), ring_out, ctrl_out, state_out)
-        self.kernel = _encode_window_for(dim, window) if unrolls(dim, window) else None
+        self.tiled = device.is_cuda if tiled is None else bool(tiled)
+        if device.is_cpu and not wp.config.enable_cpu_blocks:
+            block_dim = 1
+        self.kernel = _encode_window_for(dim, window, self.tiled) if unrolls(dim, window) else None
         if self.kernel is not None:
             column, table = _window_types(dim, window)
             size = ctrl_out.size  # num_envs * num_channels
@@ -437,11 +499,23 @@ class _WindowLauncher:
                 float(reset_fill),
                 -0.0,  # the sum's start (see _encode_window)
             ]
+            if self.tiled:
+                state = _view(state_out, wp.float32, (size, dim))
+            else:
+                state = _view(state_out, column, (size,))
             self.outputs = [
                 _view(ring_out, wp.float32, (ring_out.shape[0], size)),
                 _view(ctrl_out, wp.uint16, (size,)),
-                _view(state_out, column, (size,)),
+                state,
             ]
+            if self.tiled:
+                self.inputs.append(size)
+                # wp.launch with the lane as the last dimension is what wp.launch_tiled makes
+                self.launch_dim = ((size + block_dim - 1) // block_dim, block_dim)
+                self.block_dim = block_dim
+            else:
+                self.launch_dim = (size,)
+                self.block_dim = 256  # wp.launch's default
         self._obs = self._obs_flat = None
 
     def __call__(self, obs: wp.array) -> None:
@@ -453,10 +527,11 @@ class _WindowLauncher:
             self._obs, self._obs_flat = obs, _view(obs, wp.float32, (obs.size,))
         wp.launch(
             self.kernel,
-            dim=obs.size,
+            dim=self.launch_dim,
             inputs=[self._obs_flat, *self.inputs],
             outputs=self.outputs,
             device=obs.device,
+            block_dim=self.block_dim,
         )
 
 

@@ -20,6 +20,7 @@ from kernels.gim import (
     MAX_WINDOW,
     GIMObserver,
     _encode_window_for,
+    _WindowLauncher,
     encode_history_torch,
     encode_window,
     encode_window_per_channel,
@@ -355,14 +356,27 @@ def _bits(a: wp.array) -> np.ndarray:
     return a.numpy().view(np.uint8)
 
 
-def _compare_with_generic(device, num_envs, dim, window, mode, steps, channels=5):
-    """Run the observer, encode_window and the generic kernel side by side on random obs and
-    resets (all envs at once half-way, random envs right after, some restarted twice in a row, and
-    at random steps), checking the saved arrays bit for bit after every step."""
+def _tiled_observer(num_envs, channels, block_dim, **kw) -> GIMObserver:
+    """An observer whose updates run the tiled window kernel with blocks of block_dim threads
+    (on the CPU too: the caller sets wp.config.enable_cpu_blocks)."""
+    ob = GIMObserver(num_envs, channels, **kw)
+    ob._window = _WindowLauncher(
+        ob.weights, ob._reset_weights, ob._reset_fill, ob._ring, ob._ctrl, ob._state, True, block_dim
+    )
+    return ob
+
+
+def _compare_with_generic(device, num_envs, dim, window, mode, steps, channels=5, block_dim=8):
+    """Run the observer, encode_window, the tiled kernel (blocks of block_dim threads: the last
+    one partly past the arrays unless block_dim divides num_envs * channels) and the generic
+    kernel side by side on random obs and resets (all envs at once half-way, random envs right
+    after, some restarted twice in a row, and at random steps), checking the saved arrays bit for
+    bit after every step."""
     rng = np.random.default_rng(100 * window + 10 * dim + num_envs)
     ys = _random_obs(rng, steps, num_envs, channels)
     kw = {"dim": dim, "window": window, "device": device, "reset_mode": mode}
     new, launcher, ref = (GIMObserver(num_envs, channels, **kw) for _ in range(3))
+    tiled = _tiled_observer(num_envs, channels, block_dim, **kw)
     tdev = wp.device_to_torch(new.device)
     buf = torch.zeros((num_envs, channels), device=tdev)
     for t in range(steps):
@@ -373,26 +387,48 @@ def _compare_with_generic(device, num_envs, dim, window, mode, steps, channels=5
         else:
             mask = None
         if mask is not None:
-            for ob in (new, launcher, ref):
+            for ob in (new, launcher, tiled, ref):
                 ob.reset(torch.from_numpy(mask).to(tdev))
         buf.copy_(torch.from_numpy(ys[t]))
         new.update(buf)
         _step_launcher(launcher, buf)
+        tiled.update(buf)
         _step_per_channel(ref, buf)
         for name in ("_state", "_ring", "_ctrl"):
             expected = _bits(getattr(ref, name))
             assert np.array_equal(_bits(getattr(new, name)), expected), (name, t)
             assert np.array_equal(_bits(getattr(launcher, name)), expected), (name, t)
+            assert np.array_equal(_bits(getattr(tiled, name)), expected), (name, t)
     return ys, new
+
+
+@pytest.fixture
+def cpu_blocks(monkeypatch):
+    """Blocks of several threads on Warp's CPU device (cooperative fibers), so that the tiled
+    kernel's transpose and store run across lanes there as on CUDA."""
+    monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
 
 
 @pytest.mark.parametrize("num_envs", [1, 3, 8, 21])
 @pytest.mark.parametrize("dim", [1, 4, 10])
 @pytest.mark.parametrize("window", [1, 2, 6, 20])
 @pytest.mark.parametrize("mode", ["hold", "zero"])
-def test_update_matches_generic_kernel_bit_for_bit(device, num_envs, dim, window, mode):
+def test_update_matches_generic_kernel_bit_for_bit(device, cpu_blocks, num_envs, dim, window, mode):
     assert unrolls(dim, window)
     _compare_with_generic(device, num_envs, dim, window, mode, steps=2 * window + 12)
+
+
+@pytest.mark.parametrize("block_dim", [1, 5, 15, 16, 64])
+def test_tiled_kernel_any_block_size(device, cpu_blocks, block_dim):
+    """The tiled kernel over 3 envs x 5 channels: blocks that divide the 15 rows (1, 5, 15), one
+    row short of a block (16) and a lone block mostly past the arrays (64), bit for bit."""
+    _compare_with_generic(device, 3, 10, 6, "hold", steps=16, block_dim=block_dim)
+
+
+def test_tiled_kernel_is_the_cuda_default(device):
+    ob = GIMObserver(4, 3, dim=4, window=6, device=device)
+    assert ob._window.tiled == ob.device.is_cuda
+    assert ob._window.kernel.key == ("_encode_window_tiled" if ob.device.is_cuda else "_encode_window")
 
 
 @pytest.mark.parametrize(
@@ -405,7 +441,7 @@ def test_update_matches_generic_kernel_bit_for_bit(device, num_envs, dim, window
         (45, MAX_UNROLLED_TERMS // 45 + 1, False),  # one past it: generic
     ],
 )
-def test_unrolling_bounds_and_fallback(device, dim, window, unrolled):
+def test_unrolling_bounds_and_fallback(device, cpu_blocks, dim, window, unrolled):
     """Each side of the unrolling bounds: bit for bit against the generic kernel, float64 reference."""
     assert unrolls(dim, window) == unrolled
     ys, ob = _compare_with_generic(device, 3, dim, window, "hold", steps=window + 4, channels=2)
@@ -462,7 +498,7 @@ def test_checkpointed_arrays_are_unchanged(device):
 @pytest.mark.parametrize(
     ("window", "kernel"),
     [
-        (6, "_encode_window"),
+        (6, "window"),
         (None, "_integrate_state"),
         (MAX_UNROLLED_LOOP + 1, "_encode_window_per_channel"),
     ],
@@ -488,6 +524,8 @@ def test_update_is_one_fixed_launch_and_allocation_free(device, monkeypatch, win
     def forbidden(*args, **kwargs):
         raise AssertionError("GIMObserver.update allocated or synchronised")
 
+    if kernel == "window":
+        kernel = ob._window.kernel.key
     monkeypatch.setattr(wp, "launch", record)
     for name in ("empty", "zeros", "full", "clone", "copy", "from_torch", "synchronize"):
         monkeypatch.setattr(wp, name, forbidden)
@@ -497,7 +535,11 @@ def test_update_is_one_fixed_launch_and_allocation_free(device, monkeypatch, win
     ob.update(obs)
     assert [launch[0] for launch in launches] == [kernel, kernel]
     assert launches[0] == launches[1]
-    assert launches[0][1] == ((n * c,) if kernel == "_encode_window" else (n, c))  # thread per (env, channel)
+    if kernel == "_encode_window_tiled":  # (blocks, lanes): a thread per (env, channel) and a tail
+        block = ob._window.block_dim
+        assert launches[0][1] == (-(-n * c // block), block)
+    else:  # thread per (env, channel)
+        assert launches[0][1] == ((n * c,) if kernel == "_encode_window" else (n, c))
     owned = [v for v in vars(ob).values() if isinstance(v, wp.array)]  # what checkpoints save
     buffers = {obs.data_ptr()} | {a.ptr for a in owned}
     assert set(launches[0][2]) <= buffers
