@@ -21,3 +21,13 @@ def test_update_in_cuda_graph(device):
         wp.capture_launch(cap.graph)
         states.append(ob.state.cpu().numpy().copy())
     assert np.array_equal(np.stack(states), eager)
+
+
+def test_tiled_kernel_matches_generic_on_cuda(device):
+    """The CUDA default (tiled state store, TILE_BLOCK threads) and a 64-thread block, bit for bit
+    against the generic kernel, with the last block partly past the 37 x 45 rows."""
+    from kernels.gim import TILE_BLOCK
+    from tests.test_gim import _compare_with_generic
+
+    for block_dim in (TILE_BLOCK, 64):
+        _compare_with_generic(device, 37, 10, 6, "hold", steps=16, channels=45, block_dim=block_dim)
