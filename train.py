@@ -23,7 +23,7 @@ import warp as wp
 
 from gimwarp.config import replace, validate
 from gimwarp.config_io import apply_overrides, atomic_write_text, from_dict, git_commit, save_yaml, to_dict
-from gimwarp.train_config import VARIANTS, TrainConfig, apply_variant, rsl_rl_config
+from gimwarp.train_config import VARIANTS, TrainConfig, apply_variant, rsl_rl_config, set_tf32
 
 
 @dataclasses.dataclass
@@ -158,6 +158,7 @@ def setup(args: TrainArgs):
         # Same terrain grid (its own seed is unchanged), different draws per rank.
         cfg = replace(cfg, **{"env.seed": cfg.env.seed + 1000 * rank})
     torch.manual_seed(cfg.env.seed)
+    set_tf32(cfg.tf32_matmul)
     run_name = args.run_name or time.strftime("%Y-%m-%d_%H-%M-%S") + f"_seed{cfg.env.seed}"
     log_dir = os.path.join(args.log_dir, cfg.variant, run_name)
     if rank == 0:

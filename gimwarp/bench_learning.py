@@ -19,7 +19,7 @@ import torch
 import warp as wp
 
 from gimwarp.config import replace
-from gimwarp.train_config import VARIANTS, TrainConfig, apply_variant, rsl_rl_config
+from gimwarp.train_config import VARIANTS, TrainConfig, apply_variant, rsl_rl_config, set_tf32
 
 
 @dataclasses.dataclass
@@ -41,6 +41,8 @@ class BenchLearningConfig:
     to measure what the sync-free one saves."""
     cuda_graph: bool = False
     """Replay each minibatch step of the sync-free update as a CUDA graph (ppo.cuda_graph)."""
+    tf32: bool = False
+    """TF32 tensor cores for float32 matmuls (TrainConfig.tf32_matmul)."""
     json_out: str | None = None
     """Also write the table as JSON."""
 
@@ -58,6 +60,7 @@ def measure_variant(variant: str, cfg: BenchLearningConfig) -> dict:
     tcfg = TrainConfig(variant=variant, num_steps_per_env=cfg.num_steps_per_env)
     tcfg = replace(tcfg, **{"env.num_envs": cfg.num_envs, "env.terrain.kind": cfg.terrain})
     tcfg = apply_variant(tcfg)
+    set_tf32(cfg.tf32)
     env = Go2Env(tcfg.env, device=cfg.device)
     device = torch.device(env.device)
     rcfg = rsl_rl_config(tcfg)
@@ -91,6 +94,7 @@ def measure_variant(variant: str, cfg: BenchLearningConfig) -> dict:
     return {
         "variant": variant,
         "cuda_graph": bool(getattr(alg, "cuda_graph", False)),
+        "tf32": bool(torch.backends.cuda.matmul.allow_tf32),
         "collection_s": c,
         "learning_s": lt,
         "env_steps_per_s_total": steps / (c + lt),
@@ -107,6 +111,7 @@ def main(cfg: BenchLearningConfig) -> list[dict]:
         f"timed iterations {cfg.iterations}  torch {torch.__version__}  "
         f"update {'sync-free (GIMPPO)' if cfg.device_lr else 'rsl-rl loop'}"
         f"{' as CUDA graphs' if cfg.cuda_graph and cfg.device_lr else ''}"
+        f"{', TF32 matmuls' if cfg.tf32 else ''}"
     )
     rows = []
     for variant in cfg.variants:

@@ -8,6 +8,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
+import torch
+
 from gimwarp.config import EnvConfig
 
 VARIANTS = ("gimloco", "gimloco_no_gim_input", "gimloco_no_onestep", "himloco", "himloco_tcn", "ppo")
@@ -119,6 +121,16 @@ class TrainConfig:
     """Iterations between checkpoints (one more is written at the end and on Ctrl-C)."""
     logger: str = "tensorboard"
     """rsl-rl writer: "tensorboard" (or "wandb" / "neptune" if installed)."""
+    tf32_matmul: bool = False
+    """Let CUDA float32 matmuls (the MLPs' linear layers) run on TF32 tensor cores: 10-bit mantissa
+    inputs, float32 accumulation; torch's default is off (its cuDNN convolutions already default to
+    TF32). Process-wide, set when training starts; no effect on the CPU. Off until its effect on
+    learning time is measured (gimwarp.bench_learning --tf32)."""
+
+
+def set_tf32(enabled: bool) -> None:
+    """TrainConfig.tf32_matmul: TF32 tensor cores for CUDA float32 matmuls, or torch's default."""
+    torch.backends.cuda.matmul.allow_tf32 = bool(enabled)
 
 
 def apply_variant(cfg: TrainConfig) -> TrainConfig:

@@ -187,3 +187,16 @@ def test_the_callers_commit_names_the_run(monkeypatch):
     assert git_commit() == "abc1234"
     monkeypatch.delenv("GIMWARP_COMMIT")
     assert len(train.run_info(wp.get_device("cpu"), 1)["commit"]) == 40  # this checkout's HEAD
+
+
+def test_tf32_switch_sets_torch_matmul_precision():
+    from gimwarp.train_config import set_tf32
+
+    before = torch.backends.cuda.matmul.allow_tf32
+    try:
+        set_tf32(True)
+        assert torch.backends.cuda.matmul.allow_tf32
+        set_tf32(False)
+        assert not torch.backends.cuda.matmul.allow_tf32
+    finally:
+        torch.backends.cuda.matmul.allow_tf32 = before
