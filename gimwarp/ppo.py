@@ -307,6 +307,11 @@ class GIMPPO(PPO):
             )
         torch.nn.utils.clip_grad_norm_(self.estimator.parameters(), self.estimator_max_grad_norm)
         self.estimator_optimizer.step()
+        # The estimator is a submodule of the actor but not in PPO's optimiser, whose zero_grad
+        # leaves these gradients alone: left in place they would join the norm of PPO's
+        # clip_grad_norm_(actor.parameters()) (both loops) and shrink the policy's step by an
+        # amount set by the estimator's loss. Dropped, they are skipped there.
+        self.estimator_optimizer.zero_grad(set_to_none=True)
         self.estimator.normalize_prototypes()
         velocity = losses["velocity"].detach()
         # targets are lin_vel * 2, so the RMS error in m/s is sqrt(mse) / 2

@@ -84,6 +84,30 @@ def test_device_update_is_close_to_stock_rsl_rl():
         assert losses[-1][k] == pytest.approx(ref_losses[-1][k], rel=1e-4, abs=1e-6), k
 
 
+@pytest.mark.parametrize("device_lr", [True, False])
+def test_ppo_clips_the_policy_gradient_alone(monkeypatch, device_lr):
+    """The estimator trains first on each minibatch with its own optimiser; PPO's gradient clip
+    over the actor's parameters must then see the policy's gradients only (HIMloco's PPO zeroes
+    the estimator's with its own zero_grad), in both update loops."""
+    seen = []
+    clip = torch.nn.utils.clip_grad_norm_
+
+    def record(parameters, max_norm, *args, **kwargs):
+        parameters = list(parameters)
+        seen.append([p for p in parameters if p.grad is not None])
+        return clip(parameters, max_norm, *args, **kwargs)
+
+    monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_", record)
+    _, _, _, ppo = _train("gimloco", device_lr=device_lr, iterations=1)
+    estimator = {id(p) for p in ppo.estimator.parameters()}
+    policy = {id(p) for p in ppo._raw_actor.policy_parameters()}
+    actor_clips = [ps for ps in seen if {id(p) for p in ps} & policy]
+    assert len(actor_clips) == 2 * 2  # epochs x minibatches
+    for ps in actor_clips:
+        assert not {id(p) for p in ps} & estimator
+    assert all(p.grad is None for p in ppo.estimator.parameters())
+
+
 def test_learning_rate_survives_save_and_load():
     _, lrs, _, ppo = _train("gimloco", device_lr=True, iterations=2)
     saved = ppo.save()
