@@ -75,10 +75,13 @@ def swapped_prediction_loss(
     score_s = z_s @ P.T and score_t = z_t @ P.T (B, K); the Sinkhorn codes q_s = sinkhorn(score_s),
     q_t = sinkhorn(score_t) (no gradient) are the targets, each predicted from the *other* view:
 
-        loss = -0.5 / B * sum_b sum_k ( q_s[b, k] * log_softmax(score_t[b] / temperature)[k]
-                                      + q_t[b, k] * log_softmax(score_s[b] / temperature)[k] )
+        loss = -0.5 / (B K) * sum_b sum_k ( q_s[b, k] * log_softmax(score_t[b] / temperature)[k]
+                                          + q_t[b, k] * log_softmax(score_s[b] / temperature)[k] )
 
-    i.e. the mean over the batch of the two cross-entropies, averaged. Gradients reach z_s, z_t and
+    i.e. RECIPE.md's (and HIMloco's) mean over every (sample, prototype) element, which is the
+    batch mean of the two cross-entropies divided by K. The 1 / K matters: the estimator's loss is
+    velocity MSE + this, so a per-sample sum (SwAV's usual form) would weigh the swap term K = 32
+    times more against the velocity regression than the recipe does. Gradients reach z_s, z_t and
     the prototypes through the log-softmax terms only.
 
     Args:
@@ -98,7 +101,7 @@ def swapped_prediction_loss(
     q_t = sinkhorn(score_t, eps, iters)
     log_p_s = F.log_softmax(score_s / temperature, dim=-1)
     log_p_t = F.log_softmax(score_t / temperature, dim=-1)
-    return -0.5 * (q_s * log_p_t + q_t * log_p_s).sum(dim=-1).mean()
+    return -0.5 * (q_s * log_p_t + q_t * log_p_s).mean()
 
 
 # ------------------------------------------------------------------------------------------------

@@ -132,10 +132,10 @@ def test_swapped_loss_matches_hand_computation(temperature, eps, iters):
     p = protos / np.linalg.norm(protos, axis=1, keepdims=True)
     s_s, s_t = z_s @ p.T, z_t @ p.T
     q_s, q_t = numpy_sinkhorn(s_s, eps, iters), numpy_sinkhorn(s_t, eps, iters)
-    cross = (q_s * numpy_log_softmax(s_t / temperature)).sum(axis=1) + (
-        q_t * numpy_log_softmax(s_s / temperature)
-    ).sum(axis=1)
-    expected = -0.5 * cross.mean()
+    # RECIPE.md: swap = -0.5 * mean(q_s * log softmax(score_t / T) + q_t * log softmax(score_s / T)),
+    # the mean over all B x K elements
+    terms = q_s * numpy_log_softmax(s_t / temperature) + q_t * numpy_log_softmax(s_s / temperature)
+    expected = -0.5 * sum(terms[b, k] for b in range(2) for k in range(3)) / 6
 
     t = lambda a: torch.tensor(a, dtype=torch.float32)  # noqa: E731
     got = swapped_prediction_loss(t(z_s), t(z_t), t(protos), temperature, eps, iters)
