@@ -147,7 +147,10 @@ def setup(args: TrainArgs):
         cfg = from_dict(TrainConfig, saved)
         if args.max_iterations is not None:
             cfg = dataclasses.replace(cfg, max_iterations=args.max_iterations)
-        cfg = apply_overrides(apply_variant(cfg), args.overrides)
+        cfg = apply_overrides(cfg, args.overrides)
+        # Validation only: the saved config is resolved already, and apply_variant's defaults (the
+        # history length) would undo the run's own overrides and no longer fit its checkpoint.
+        apply_variant(cfg)
         validate(cfg.env)
     else:
         cfg = build_config(args, device.is_cuda)

@@ -200,3 +200,14 @@ def test_tf32_switch_sets_torch_matmul_precision():
         assert not torch.backends.cuda.matmul.allow_tf32
     finally:
         torch.backends.cuda.matmul.allow_tf32 = before
+
+
+def test_resume_keeps_an_overridden_history_length(tmp_path):
+    """A resume takes the checkpoint's resolved config as saved: the variant's default history
+    length (6) must not replace the run's own, or the actor no longer fits the checkpoint."""
+    flags = ("env.observations.history_length=3",)
+    part = train.main(_args(tmp_path / "b", variant="himloco", max_iterations=1, overrides=flags))
+    resumed = train.main(_args(tmp_path / "c", max_iterations=1, resume=part))
+    ckpt = torch.load(resumed, weights_only=False)
+    assert ckpt["iter"] == 1
+    assert ckpt["config"]["env"]["observations"]["history_length"] == 3
