@@ -4,7 +4,8 @@
     python train.py --device cpu                       # small CPU configuration, a few minutes
     python train.py --resume logs/gimloco/<run>/model_500.pt --max-iterations 500
 
-Writes into <log-dir>/<variant>/<run-name>/: config.yaml (the resolved TrainConfig), rsl-rl's
+Writes into <log-dir>/<variant>/<run-name>/ (a --resume with neither flag: the checkpoint's own
+folder, so that a resumed run stays one run): config.yaml (the resolved TrainConfig), rsl-rl's
 TensorBoard logs, checkpoints model_<it>.pt (atomic; every --save-interval iterations, at the end
 and on Ctrl-C), and at the end the deployable policy (policy.onnx, policy.pt, gim.json).
 """
@@ -46,10 +47,12 @@ class TrainArgs:
     """Iterations between checkpoints."""
     resume: str | None = None
     """Checkpoint to continue from (its saved config is used; this run's iteration budget is added)."""
-    log_dir: str = "logs"
-    """Root folder of the runs."""
+    log_dir: str | None = None
+    """Root folder of the runs; None: logs (or, on a --resume without --run-name, the checkpoint's
+    own folder)."""
     run_name: str = ""
-    """Run folder name; empty: a timestamp with the seed."""
+    """Run folder name; empty: a timestamp with the seed (on a --resume without --log-dir, the
+    checkpoint's own folder)."""
     export: bool = True
     """Export the policy (ONNX, TorchScript, GIM matrices) at the end."""
     checkpoint_env_state: bool = True
@@ -119,6 +122,16 @@ def run_info(device: wp.Device, world_size: int) -> dict:
     }
 
 
+def run_folder(args: TrainArgs, cfg: TrainConfig) -> str:
+    """<log-dir>/<variant>/<run-name>; a --resume with neither flag continues in the checkpoint's own
+    folder, so that the resumed run is one folder of event files (one run for gimwarp.tables). Its
+    checkpoint is not overwritten: the resumed run saves the iterations after it."""
+    if args.resume and args.log_dir is None and not args.run_name:
+        return os.path.dirname(os.path.abspath(args.resume))
+    run_name = args.run_name or time.strftime("%Y-%m-%d_%H-%M-%S") + f"_seed{cfg.env.seed}"
+    return os.path.join(args.log_dir or "logs", cfg.variant, run_name)
+
+
 def resolve_device(name: str | None) -> wp.Device:
     try:
         return wp.get_device(name)
@@ -140,11 +153,13 @@ def setup(args: TrainArgs):
     if args.distributed and args.device != "cpu":
         args = dataclasses.replace(args, device=f"cuda:{local_rank}")
     device = resolve_device(args.device)
+    resumed_iter = None
     if args.resume:
         if not os.path.isfile(args.resume):
             raise _fail("resume", args.resume, "an existing checkpoint file")
-        saved = torch.load(args.resume, weights_only=False, map_location="cpu")["config"]
-        cfg = from_dict(TrainConfig, saved)
+        saved = torch.load(args.resume, weights_only=False, map_location="cpu")
+        cfg, resumed_iter = from_dict(TrainConfig, saved["config"]), saved["iter"]
+        del saved
         if args.max_iterations is not None:
             cfg = dataclasses.replace(cfg, max_iterations=args.max_iterations)
         cfg = apply_overrides(cfg, args.overrides)
@@ -162,14 +177,17 @@ def setup(args: TrainArgs):
         cfg = replace(cfg, **{"env.seed": cfg.env.seed + 1000 * rank})
     torch.manual_seed(cfg.env.seed)
     set_tf32(cfg.tf32_matmul)
-    run_name = args.run_name or time.strftime("%Y-%m-%d_%H-%M-%S") + f"_seed{cfg.env.seed}"
-    log_dir = os.path.join(args.log_dir, cfg.variant, run_name)
+    log_dir = run_folder(args, cfg)
+    run_name = os.path.basename(log_dir)
     if rank == 0:
         os.makedirs(log_dir, exist_ok=True)
         save_yaml(cfg, os.path.join(log_dir, "config.yaml"))
-        atomic_write_text(
-            os.path.join(log_dir, "run_info.json"), json.dumps(run_info(device, world), indent=1)
-        )
+        info_path = os.path.join(log_dir, "run_info.json")
+        if resumed_iter is not None and os.path.isfile(info_path):
+            # A resume in a folder with a run in it: the earlier part's card, commit and command stay
+            # beside this part's (named as scripts/collect_chunk.sh names one per chunk).
+            os.replace(info_path, os.path.join(log_dir, f"run_info_to_{resumed_iter}.json"))
+        atomic_write_text(info_path, json.dumps(run_info(device, world), indent=1))
 
     from gimwarp.env import Go2Env
     from gimwarp.runner import GIMRunner

@@ -211,3 +211,22 @@ def test_resume_keeps_an_overridden_history_length(tmp_path):
     ckpt = torch.load(resumed, weights_only=False)
     assert ckpt["iter"] == 1
     assert ckpt["config"]["env"]["observations"]["history_length"] == 3
+
+
+def test_resume_without_a_run_name_continues_in_the_checkpoints_folder(tmp_path):
+    """One run, one folder: the resumed part writes beside the checkpoint it started from (which it
+    leaves as it was), and gimwarp.tables reads both parts' iterations from that folder."""
+    from gimwarp.tables import discover_runs
+
+    part = train.main(_args(tmp_path, max_iterations=1))
+    before = (tmp_path / "gimloco" / "run" / "model_0.pt").read_bytes()
+    resumed = train.main(_args(tmp_path, max_iterations=1, resume=part, log_dir=None, run_name=""))
+    run = tmp_path / "gimloco" / "run"
+    assert resumed == str(run / "model_1.pt")
+    assert (run / "model_0.pt").read_bytes() == before
+    assert sorted(p.name for p in run.glob("run_info*.json")) == ["run_info.json", "run_info_to_0.json"]
+    assert discover_runs([str(tmp_path)]) == [str(run)]
+    assert sorted(read_scalars(str(run))["Metrics/NLTS"][0]) == [0, 1]
+    # Either flag given: the old behaviour, a folder of its own.
+    other = train.main(_args(tmp_path, max_iterations=1, resume=part, run_name="other"))
+    assert other == str(tmp_path / "gimloco" / "other" / "model_1.pt")
