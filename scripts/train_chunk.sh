@@ -9,7 +9,8 @@
 # RUN_SUFFIX keeps such runs apart (logs/VARIANT/VARIANT_TERRAIN_sSEED$RUN_SUFFIX). PLAY=1 then renders
 # the trained policy (gimwarp.play: GIF, tracking plot; it picks EGL first) into OUT_DIR.
 # The device tool brings back at most 8 files, so OUT_DIR ends with two: the checkpoint and
-# chunk.tgz (everything else); scripts/collect_chunk.sh reads that pair.
+# chunk.tgz (everything else); scripts/collect_chunk.sh reads that pair. A failed train.py fails the
+# chunk with its exit status (the end of OUT_DIR/train.log on stderr; nothing copied, no chunk.tgz).
 set -euo pipefail
 variant=$1 terrain=$2 iters=$3 minutes=$4 out=$5 resume=${6:-} seed=${7:-1}
 mkdir -p "$out"
@@ -18,7 +19,14 @@ args=(--variant "$variant" --terrain "$terrain" --max-iterations "$iters" --max-
 # shellcheck disable=SC2206
 [ -n "${TRAIN_ARGS:-}" ] && args+=(${TRAIN_ARGS})
 [ -n "$resume" ] && args+=(--resume "$resume")
-PYTHONUNBUFFERED=1 python train.py "${args[@]}" 2>&1 | grep -v '^Module' > "$out/train.log" || true
+# grep exits 1 when it has nothing to print (no error); pipefail then reports train.py's own status.
+rc=0
+PYTHONUNBUFFERED=1 python train.py "${args[@]}" 2>&1 | { grep -v '^Module' || [ $? = 1 ]; } > "$out/train.log" || rc=$?
+if [ "$rc" != 0 ]; then
+  tail -n 20 "$out/train.log" >&2
+  echo "train_chunk.sh: train.py failed (exit $rc); its output is in $out/train.log" >&2
+  exit "$rc"
+fi
 run="logs/$variant/${variant}_${terrain}_s${seed}${RUN_SUFFIX:-}"
 last=$(ls -t "$run"/model_*.pt | head -n 1)
 cp "$last" "$run"/config.yaml "$run"/run_info.json "$out"/

@@ -230,3 +230,44 @@ def test_resume_without_a_run_name_continues_in_the_checkpoints_folder(tmp_path)
     # Either flag given: the old behaviour, a folder of its own.
     other = train.main(_args(tmp_path, max_iterations=1, resume=part, run_name="other"))
     assert other == str(tmp_path / "gimloco" / "other" / "model_1.pt")
+
+
+@pytest.mark.parametrize("fails", [True, False])
+def test_train_chunk_fails_with_train_py(tmp_path, fails):
+    """scripts/train_chunk.sh with a stub `python`: a failed train.py fails the chunk (no older
+    checkpoint passed off as its result); a run whose log filter prints nothing still succeeds."""
+    import os
+    import subprocess
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "train_chunk.sh"
+    stub = tmp_path / "bin" / "python"
+    stub.parent.mkdir()
+    run = "logs/gimloco/gimloco_grid_s1"
+    stub.write_text(
+        "#!/usr/bin/env bash\necho 'Module gimwarp.env loaded'\n"
+        + ("echo 'Traceback: boom'\nexit 1\n" if fails else "")
+        + f"mkdir -p {run} && touch {run}/model_3.pt {run}/config.yaml {run}/run_info.json\n"
+    )
+    stub.chmod(0o755)
+    (tmp_path / run).mkdir(parents=True)
+    for name in ("model_0.pt", "config.yaml", "run_info.json"):  # an earlier chunk's files
+        (tmp_path / run / name).touch()
+    env = {**os.environ, "PATH": f"{stub.parent}{os.pathsep}{os.environ['PATH']}"}
+    done = subprocess.run(
+        ["bash", str(script), "gimloco", "grid", "3", "1", "out"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    out = tmp_path / "out"
+    if fails:
+        assert done.returncode == 1
+        assert "train.py failed" in done.stderr and "out/train.log" in done.stderr
+        assert "boom" in done.stderr and "boom" in (out / "train.log").read_text()
+        assert sorted(p.name for p in out.iterdir()) == ["train.log"]
+    else:
+        assert done.returncode == 0, done.stderr
+        assert sorted(p.name for p in out.iterdir()) == ["chunk.tgz", "model_3.pt"]
