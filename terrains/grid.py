@@ -13,6 +13,7 @@ change when another type's parameters do.
 from __future__ import annotations
 
 import functools
+import numbers
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -35,6 +36,12 @@ HIMLOCO_PROPORTIONS = {
     "discrete": 0.1,
 }
 """HIMloco's mix (smooth slope 0.1 split half up / half down, as legged_gym does)."""
+
+MAX_SLOPE = 1.732
+"""Largest slope (rise/run) `validate` accepts: tan(60 deg). The paper's hardest is 0.4 (21.8 deg);
+a foot holds on a slope only up to atan(friction), 51 deg at the env's highest randomised friction
+(1.25), so a steeper ramp is a wall to fall off rather than terrain to learn; and a larger value is
+most likely an angle in degrees (slope_hard=50 would build a 112 m pyramid on an 8 m tile)."""
 
 
 @dataclass
@@ -213,6 +220,7 @@ def validate(config: GridConfig) -> None:
     if config.border < 0 or not _is_multiple(config.border, res):
         raise _fail("border", f"{config.border} with resolution {res}", "0 or more, a multiple of resolution")
     props = _validated_proportions(config)
+    _validate_types(config, props)
     tread = config.types.stairs.tread
     if ("stairs_up" in props or "stairs_down" in props) and res > tread + 1e-12:
         raise _fail(
@@ -222,6 +230,54 @@ def validate(config: GridConfig) -> None:
         raise _fail(
             "types.mesh_path", "type 'mesh' has a share but no mesh file", "a path to OBJ/STL/PLY/GLB"
         )
+
+
+def _check_number(field_name: str, value, low: float, high: float, allowed: str, open_low=False) -> None:
+    """`value` a finite number in [low, high] ((low, high] with open_low), else _fail."""
+    ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and np.isfinite(value)
+    if not (ok and (value > low if open_low else value >= low) and value <= high):
+        raise _fail(field_name, f"got {value!r}", allowed)
+
+
+def _validate_types(config: GridConfig, props: dict[str, float]) -> None:
+    """The parameters of every tile type that gets a share (an unused type's are never read)."""
+    t, side = config.types, min(config.tile_size)
+    inf = float("inf")
+    platforms = {"slope_up": "slope", "slope_down": "slope", "rough_slope": "rough_slope.slope",
+                 "stairs_up": "stairs", "stairs_down": "stairs", "discrete": "discrete",
+                 "stepping_stones": "stepping_stones", "gaps": "gaps"}  # fmt: skip
+    for name in sorted({platforms[n] for n in props if n in platforms}):
+        cfg = t.rough_slope.slope if name == "rough_slope.slope" else getattr(t, name)
+        # A platform wider than the tile leaves a negative run: negative stairs, an inverted pyramid.
+        allowed = f"a side in [0, {side}] m (the smaller tile_size)"
+        _check_number(f"types.{name}.platform", cfg.platform, 0.0, side, allowed)
+    slopes = [("slope", t.slope)] if {"slope_up", "slope_down"} & set(props) else []
+    if "rough_slope" in props:
+        slopes.append(("rough_slope.slope", t.rough_slope.slope))
+        rs = t.rough_slope
+        for f in ("noise_easy", "noise_hard"):
+            _check_number(f"types.rough_slope.{f}", getattr(rs, f), 0.0, inf, "a half-range >= 0 in metres")
+        _check_number("types.rough_slope.lattice", rs.lattice, 0.0, side, f"a spacing in (0, {side}] m", True)
+    for name, s in slopes:
+        for f in ("slope_easy", "slope_hard"):
+            allowed = f"a rise/run (not degrees) in [0, {MAX_SLOPE}] (MAX_SLOPE: 60 deg); slope_down descends"
+            _check_number(f"types.{name}.{f}", getattr(s, f), 0.0, MAX_SLOPE, allowed)
+    if {"stairs_up", "stairs_down"} & set(props):
+        st = t.stairs
+        _check_number("types.stairs.tread", st.tread, 0.0, side, f"a depth in (0, {side}] m", True)
+        for f in ("step_easy", "step_hard"):
+            allowed = "a height >= 0 in metres (stairs_down descends)"
+            _check_number(f"types.stairs.{f}", getattr(st, f), 0.0, inf, allowed)
+    if "discrete" in props:
+        di = t.discrete
+        if isinstance(di.count, bool) or not isinstance(di.count, int) or di.count < 0:
+            raise _fail("types.discrete.count", f"got {di.count!r}", "an integer >= 0")
+        _check_number("types.discrete.size_min", di.size_min, 0.0, side, f"a side in (0, {side}] m", True)
+        allowed = f"a side in [size_min={di.size_min}, {side}] m"
+        _check_number("types.discrete.size_max", di.size_max, di.size_min, side, allowed)
+        for f in ("height_easy", "height_hard"):
+            _check_number(f"types.discrete.{f}", getattr(di, f), -inf, inf, "a finite height in metres")
+        _check_number("types.discrete.snap", di.snap, 0.0, side, f"a spacing in [0, {side}] m (0: none)")
 
 
 def _make_tile(name: str, difficulty: float, size, rng, types: TypesConfig, user_mesh) -> Tile:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from terrains.grid import TYPE_NAMES, GridConfig, build_grid, column_types
+from terrains.grid import MAX_SLOPE, TYPE_NAMES, GridConfig, build_grid, column_types, validate
 from terrains.mesh_file import terrain_from_mesh
 
 ALL = ["flat", "slope_up", "slope_down", "rough_slope", "stairs_up", "stairs_down", "discrete",
@@ -119,6 +119,59 @@ def test_bad_inputs(kw, field, allowed):
     kw.setdefault("proportions", {"stairs_up": 1.0})
     with pytest.raises(ValueError, match=rf"GridConfig\.{field}.*allowed:.*{allowed}"):
         build_grid(small(**kw))
+
+
+def _with_type_value(cfg: GridConfig, path: str, value) -> GridConfig:
+    """cfg with types.<path> (dotted below TypesConfig) set to value, on fresh sub-configs."""
+    *heads, last = path.split(".")
+    types = dataclasses.replace(cfg.types)
+    node = types
+    for head in heads:
+        child = dataclasses.replace(getattr(node, head))
+        setattr(node, head, child)
+        node = child
+    setattr(node, last, value)
+    return dataclasses.replace(cfg, types=types)
+
+
+@pytest.mark.parametrize(
+    ("tile_type", "path", "value", "allowed"),
+    [
+        ("stairs_up", "stairs.tread", 0.0, r"a depth in \(0, 8.0\]"),
+        ("stairs_down", "stairs.tread", -0.3, r"a depth in \(0, 8.0\]"),
+        ("stairs_up", "stairs.platform", 10.0, r"\[0, 8.0\] m"),
+        ("stairs_up", "stairs.step_hard", -0.1, ">= 0"),
+        ("discrete", "discrete.count", -1, "an integer >= 0"),
+        ("discrete", "discrete.size_min", 0.0, r"\(0, 8.0\]"),
+        ("discrete", "discrete.size_max", 0.5, "size_min=1.0"),
+        ("discrete", "discrete.height_hard", float("nan"), "finite"),
+        ("slope_up", "slope.slope_hard", 50.0, r"rise/run \(not degrees\) in \[0, 1.732\]"),
+        ("slope_down", "slope.slope_easy", -0.1, r"\[0, 1.732\]"),
+        ("slope_up", "slope.platform", 9.0, r"\[0, 8.0\] m"),
+        ("rough_slope", "rough_slope.slope.slope_hard", 2.0, r"\[0, 1.732\]"),
+        ("rough_slope", "rough_slope.noise_hard", -0.01, ">= 0"),
+        ("rough_slope", "rough_slope.lattice", 0.0, r"\(0, 8.0\]"),
+        ("gaps", "gaps.platform", -1.0, r"\[0, 8.0\] m"),
+        ("stepping_stones", "stepping_stones.platform", 8.5, r"\[0, 8.0\] m"),
+    ],
+)
+def test_bad_type_parameters(tile_type, path, value, allowed):
+    cfg = _with_type_value(small(proportions={tile_type: 1.0}), path, value)
+    with pytest.raises(ValueError, match=rf"GridConfig\.types\.{path}: got .*allowed:.*{allowed}"):
+        build_grid(cfg)
+
+
+def test_unused_type_parameters_are_not_checked():
+    cfg = _with_type_value(small(proportions={"flat": 1.0}), "stairs.tread", 0.0)
+    validate(_with_type_value(cfg, "slope.slope_hard", 50.0))
+
+
+def test_steepest_slope_and_widest_platform_build():
+    cfg = _with_type_value(small(rows=2, cols=2, proportions={"slope_up": 0.5, "stairs_up": 0.5}),
+                           "slope.slope_hard", MAX_SLOPE)  # fmt: skip
+    g = build_grid(_with_type_value(cfg, "stairs.platform", 8.0))  # one platform: a flat tile
+    assert g.heights.max() == pytest.approx(MAX_SLOPE / 2 * 2.5, rel=1e-5)  # row 1: difficulty 1/2
+    assert g.tiles[1][1].origin_z == 0.0
 
 
 def test_proportions_normalised_with_warning():
