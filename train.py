@@ -122,6 +122,20 @@ def run_info(device: wp.Device, world_size: int) -> dict:
     }
 
 
+def rank_config(cfg: TrainConfig, rank: int) -> TrainConfig:
+    """The config distributed rank `rank` simulates: env seed + 1000 rank (its own robots, commands
+    and noise), on rank 0's terrain grid. The grid is seeded by terrain.grid.seed + env.seed
+    (gimwarp.scene.grid_config), so the grid seed is shifted back by as much: rank 0's curriculum
+    levels, which every rank loads on a resume, then refer to the same tiles. (The shifted grid seed
+    alone may be negative; only the sum seeds a generator.)"""
+    if rank == 0:
+        return cfg
+    shift = 1000 * rank
+    return replace(
+        cfg, **{"env.seed": cfg.env.seed + shift, "env.terrain.grid.seed": cfg.env.terrain.grid.seed - shift}
+    )
+
+
 def run_folder(args: TrainArgs, cfg: TrainConfig) -> str:
     """<log-dir>/<variant>/<run-name>; a --resume with neither flag continues in the checkpoint's own
     folder, so that the resumed run is one folder of event files (one run for gimwarp.tables). Its
@@ -172,9 +186,7 @@ def setup(args: TrainArgs):
     if not device.is_cuda:
         n, it = cfg.env.num_envs, cfg.max_iterations
         print(f"No GPU in use: small CPU configuration ({n} envs, {it} iterations).")
-    if rank > 0:
-        # Same terrain grid (its own seed is unchanged), different draws per rank.
-        cfg = replace(cfg, **{"env.seed": cfg.env.seed + 1000 * rank})
+    cfg = rank_config(cfg, rank)
     torch.manual_seed(cfg.env.seed)
     set_tf32(cfg.tf32_matmul)
     log_dir = run_folder(args, cfg)

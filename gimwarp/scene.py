@@ -39,14 +39,19 @@ def flat_grid_config(seed: int) -> GridConfig:
     return GridConfig(rows=1, cols=1, border=50.0, resolution=0.1, proportions={"flat": 1.0}, seed=seed)
 
 
+def grid_config(cfg: EnvConfig) -> GridConfig:
+    """The terrain grid of an env config, seeded by terrain.grid.seed + seed (so a run's --seed
+    changes its terrain layout too; train.py keeps the sum equal across distributed ranks)."""
+    seed = cfg.terrain.grid.seed + cfg.seed
+    if cfg.terrain.kind == "flat":
+        return flat_grid_config(seed)
+    return dataclasses.replace(cfg.terrain.grid, seed=seed)
+
+
 def build_scene(cfg: EnvConfig) -> Scene:
     """Build the terrain, put it into the Go2 spec (the floor plane removed) and compile."""
     t0 = time.perf_counter()
-    if cfg.terrain.kind == "flat":
-        grid_cfg = flat_grid_config(cfg.seed)
-    else:
-        grid_cfg = dataclasses.replace(cfg.terrain.grid, seed=cfg.terrain.grid.seed + cfg.seed)
-    grid = build_grid(grid_cfg)
+    grid = build_grid(grid_config(cfg))
     terrain_seconds = time.perf_counter() - t0
     spec = mujoco.MjSpec.from_file(str(go2.GO2_XML))
     add_terrain(

@@ -46,3 +46,33 @@ def test_two_ranks_train_resume_and_end_with_identical_parameters(tmp_path):
     assert not torch.equal(torch.load(second / "obs_start1.pt"), torch.load(first / "obs_end0.pt"))
     saved = torch.load(first / "gimloco" / "dist" / "model_1.pt", weights_only=False)
     assert "env_state" in saved
+
+
+def test_every_rank_walks_rank_0s_grid_with_its_own_draws():
+    """Rank r draws from env seed + 1000 r (its own robots, commands, noise) on rank 0's terrain
+    grid, which rank 0's curriculum levels (loaded by every rank on a resume) refer to."""
+    import dataclasses
+
+    import numpy as np
+
+    import train
+    from gimwarp.config import replace
+    from gimwarp.scene import grid_config
+    from gimwarp.train_config import TrainConfig
+    from terrains.grid import build_grid
+    from tests.test_env import SMALL_GRID
+
+    random_tiles = dataclasses.replace(SMALL_GRID, cols=2, proportions={"discrete": 0.5, "rough_slope": 0.5})
+    for kind in ("flat", "grid"):
+        cfg = replace(
+            TrainConfig(), **{"env.seed": 7, "env.terrain.kind": kind, "env.terrain.grid": random_tiles}
+        )
+        ranks = [train.rank_config(cfg, r) for r in range(3)]
+        assert [c.env.seed for c in ranks] == [7, 1007, 2007]
+        assert grid_config(cfg.env).seed == random_tiles.seed + 7
+        assert all(grid_config(c.env) == grid_config(cfg.env) for c in ranks), kind
+    # ... and the grid built on rank 1 is rank 0's, sample for sample (its env seed alone would not be).
+    rank0, rank1 = (build_grid(grid_config(c.env)).heights for c in ranks[:2])
+    np.testing.assert_array_equal(rank0, rank1)
+    moved = build_grid(grid_config(dataclasses.replace(cfg.env, seed=ranks[1].env.seed))).heights
+    assert not np.array_equal(rank0, moved)
