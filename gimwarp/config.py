@@ -7,7 +7,9 @@ gives the reason for a deviation. `validate(cfg)` checks everything before any d
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 
 from assets import go2
@@ -296,8 +298,35 @@ def _check_range(name: str, value: tuple[float, float], low_bound: float | None 
         raise _fail(name, value, f"a (low, high) pair with low >= {low_bound}")
 
 
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _check_number(
+    name: str, value, allowed: str, low: float, high: float = math.inf, open_low=False, open_high=False
+) -> None:
+    """`value` a finite number in [low, high] (open_low / open_high exclude the end), else _fail."""
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    if not (
+        ok and (value > low if open_low else value >= low) and (value < high if open_high else value <= high)
+    ):
+        raise _fail(name, value, allowed)
+
+
+@functools.cache
+def mjcf_facts() -> tuple[float, float]:
+    """(physics timestep s, nominal base mass kg) of go2.GO2_XML, read from the MJCF text (no
+    compile), so `validate` can check step counts and payloads before any model is built."""
+    root = ET.parse(go2.GO2_XML).getroot()
+    option = root.find("option")
+    timestep = float(option.get("timestep", "0.002")) if option is not None else 0.002  # MuJoCo's default
+    base = next(b for b in root.iter("body") if b.get("name") == go2.BASE_BODY)
+    return timestep, float(base.find("inertial").get("mass"))
+
+
 def validate(cfg: EnvConfig) -> None:
     """Raise ValueError naming the first invalid field and its allowed values."""
+    from kernels.gim import MAX_WINDOW
     from kernels.rewards import REWARD_TERMS
     from terrains.grid import validate as validate_grid
 
@@ -309,8 +338,19 @@ def validate(cfg: EnvConfig) -> None:
         raise _fail("eval_command_interval", cfg.eval_command_interval, "an integer >= 1")
     if cfg.sim.decimation < 1:
         raise _fail("sim.decimation", cfg.sim.decimation, "an integer >= 1")
-    if cfg.sim.compile_workers is not None and cfg.sim.compile_workers < 1:
-        raise _fail("sim.compile_workers", cfg.sim.compile_workers, "None (one per core) or an integer >= 1")
+    timestep, base_mass = mjcf_facts()
+    dt = cfg.sim.decimation * timestep
+    # Go2Env.max_episode_length = round(episode_length_s / dt): at least one policy step.
+    if not (math.isfinite(cfg.episode_length_s) and round(cfg.episode_length_s / dt) >= 1):
+        raise _fail(
+            "episode_length_s",
+            cfg.episode_length_s,
+            f"a finite length that rounds to >= 1 policy step of sim.decimation x timestep = "
+            f"{cfg.sim.decimation} x {timestep:g} s: more than {dt / 2:g} s",
+        )
+    w = cfg.sim.compile_workers
+    if w is not None and not (_is_int(w) and w >= 1):
+        raise _fail("sim.compile_workers", w, "None (one per core) or an integer >= 1")
     if cfg.sim.nconmax < 4:
         raise _fail("sim.nconmax", cfg.sim.nconmax, "an integer >= 4 (one contact per foot)")
     if cfg.sim.njmax < 16:
@@ -323,6 +363,9 @@ def validate(cfg: EnvConfig) -> None:
     validate_grid(cfg.terrain.grid)
     if cfg.terrain.max_init_level < 0:
         raise _fail("terrain.max_init_level", cfg.terrain.max_init_level, "an integer >= 0")
+    _check_number(
+        "terrain.friction", cfg.terrain.friction, "a positive finite friction coefficient", 0.0, open_low=True
+    )
     if cfg.control.action_scale <= 0:
         raise _fail("control.action_scale", cfg.control.action_scale, "a positive number")
     if cfg.control.kp < 0 or cfg.control.kd < 0:
@@ -338,6 +381,19 @@ def validate(cfg: EnvConfig) -> None:
         raise _fail("commands.max_lin_vel_x", c.max_lin_vel_x, ">= the base lin_vel_x range")
     if not 0.0 <= c.wide_fraction <= 1.0:
         raise _fail("commands.wide_fraction", c.wide_fraction, "a fraction in [0, 1]")
+    _check_number("commands.heading_stiffness", c.heading_stiffness, "a finite gain >= 0 (1/s)", 0.0)
+    _check_number("commands.wz_limit", c.wz_limit, "a finite yaw rate >= 0 (rad/s)", 0.0)
+    _check_number(
+        "commands.curriculum_step", c.curriculum_step, "a finite widening > 0 (m/s)", 0.0, open_low=True
+    )
+    # The score is the mean tracking reward over its maximum, at most 1, and must exceed the
+    # threshold: at 1 or more the range never widens (commands.curriculum=false says that).
+    threshold_allowed = "a fraction in [0, 1) (the tracking score, at most 1, must exceed it)"
+    _check_number(
+        "commands.curriculum_threshold", c.curriculum_threshold, threshold_allowed, 0.0, 1.0, open_high=True
+    )
+    if not (_is_int(c.curriculum_min_iterations) and c.curriculum_min_iterations >= 0):
+        raise _fail("commands.curriculum_min_iterations", c.curriculum_min_iterations, "an integer >= 0")
     o = cfg.observations
     for name in (
         "lin_vel_scale",
@@ -351,18 +407,29 @@ def validate(cfg: EnvConfig) -> None:
         "noise_gravity",
         "noise_dof_pos",
         "noise_dof_vel",
-        "clip",
     ):
         if getattr(o, name) < 0:
             raise _fail(f"observations.{name}", getattr(o, name), "a non-negative number")
+    # A clip of 0 zeroes every observation.
+    _check_number(
+        "observations.clip",
+        o.clip,
+        "a positive number (observations are clipped to +/- it)",
+        0.0,
+        open_low=True,
+    )
     if o.history_length < 1:
         raise _fail("observations.history_length", o.history_length, "an integer >= 1")
     if o.gim_dim < 1:
         raise _fail("observations.gim_dim", o.gim_dim, "an integer >= 1")
     if not o.gim_eigenvalue < 0:
         raise _fail("observations.gim_eigenvalue", o.gim_eigenvalue, "a negative number")
-    if o.gim_window is not None and o.gim_window < 1:
-        raise _fail("observations.gim_window", o.gim_window, "None or an integer >= 1")
+    if o.gim_window is not None and not (_is_int(o.gim_window) and 1 <= o.gim_window <= MAX_WINDOW):
+        raise _fail(
+            "observations.gim_window",
+            o.gim_window,
+            f"None (infinite window) or an integer in [1, {MAX_WINDOW}] (kernels.gim.MAX_WINDOW)",
+        )
     if o.gim_reset_mode not in ("hold", "zero"):
         raise _fail("observations.gim_reset_mode", o.gim_reset_mode, "'hold' or 'zero'")
     for name in cfg.rewards.weights:
@@ -375,6 +442,12 @@ def validate(cfg: EnvConfig) -> None:
     r = cfg.domain_rand
     _check_range("domain_rand.friction", r.friction, 0.0)
     _check_range("domain_rand.payload", r.payload)
+    if not base_mass + r.payload[0] > 0:
+        raise _fail(
+            "domain_rand.payload",
+            r.payload,
+            f"a (low, high) pair with low > -{base_mass:g} kg, the nominal base mass (a positive mass)",
+        )
     _check_range("domain_rand.com_offset", r.com_offset)
     for name in ("kp_factor", "kd_factor", "motor_strength"):
         _check_range(f"domain_rand.{name}", getattr(r, name), 0.0)

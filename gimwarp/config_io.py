@@ -66,11 +66,34 @@ def save_yaml(cfg, path: str) -> None:
     atomic_write_text(path, yaml.safe_dump(to_dict(cfg), sort_keys=False))
 
 
+def _field_type(cls, parts: list[str]):
+    """The annotation of the field at the dotted path `parts` below dataclass `cls` (string
+    annotations resolved), through nested dataclasses and dict values; None where unknown."""
+    tp = cls
+    for part in parts:
+        if dataclasses.is_dataclass(tp):
+            tp = typing.get_type_hints(tp).get(part)
+        elif typing.get_origin(tp) is dict:
+            tp = typing.get_args(tp)[1] if typing.get_args(tp) else None
+        else:
+            return None
+    return tp
+
+
+def _admits_none(tp) -> bool:
+    """Whether annotation `tp` (None: unknown, so no) lets the field be None."""
+    union = typing.get_origin(tp) in (typing.Union, types.UnionType)
+    return tp is type(None) or (union and type(None) in typing.get_args(tp))
+
+
 def apply_overrides(cfg, items, flag: str = "--overrides"):
     """cfg with KEY=VALUE changes: dotted field paths, YAML values ("false", "96", "[1, 2]", "null").
 
     A value must have the type of the field's current value (an int may stand for a float; a field
-    that is None takes any value); unknown fields and malformed items are errors naming them."""
+    that is None takes any value); "null" sets None where the field's annotation admits it
+    (`int | None`); unknown fields and malformed items are errors naming them. A result whose class
+    has a `validate()` method (TrainConfig) is validated, so a bad value fails here, naming its
+    field, before any env or device work."""
     data = to_dict(cfg)
     for item in items:
         key, sep, text = item.partition("=")
@@ -89,6 +112,7 @@ def apply_overrides(cfg, items, flag: str = "--overrides"):
             raise ValueError(f"{flag} {item!r}: {key} is a config section; set one of its fields")
         ok = (
             old is None
+            or (new is None and _admits_none(_field_type(type(cfg), parts)))
             or (isinstance(old, bool) and isinstance(new, bool))
             or (
                 isinstance(old, int)
@@ -101,9 +125,15 @@ def apply_overrides(cfg, items, flag: str = "--overrides"):
             or (isinstance(old, list) and isinstance(new, list))
         )
         if not ok:
-            raise ValueError(f"{flag} {item!r}: {key} is {type(old).__name__} (now {old!r}); got {new!r}")
-        node[parts[-1]] = float(new) if isinstance(old, float) else new
-    return from_dict(type(cfg), data)
+            hint = " (null only for a field typed `... | None`)" if new is None else ""
+            raise ValueError(
+                f"{flag} {item!r}: {key} is {type(old).__name__} (now {old!r}); got {new!r}{hint}"
+            )
+        node[parts[-1]] = float(new) if isinstance(old, float) and new is not None else new
+    out = from_dict(type(cfg), data)
+    if callable(getattr(out, "validate", None)):
+        out.validate()
+    return out
 
 
 def git_commit() -> str | None:

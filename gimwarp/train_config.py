@@ -6,11 +6,12 @@ Every variant of docs/EVAL.md is a set of field overrides here (`apply_variant`)
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import torch
 
-from gimwarp.config import EnvConfig
+from gimwarp.config import EnvConfig, validate
 
 VARIANTS = ("gimloco", "gimloco_no_gim_input", "gimloco_no_onestep", "himloco", "himloco_tcn", "ppo")
 """Names accepted by --variant (docs/EVAL.md)."""
@@ -25,6 +26,10 @@ _ACTOR_GROUPS = {
     "ppo": ["policy"],
 }
 _HISTORY_LENGTH = {"himloco_tcn": 50}
+
+ACTIVATIONS = ("elu", "selu", "relu", "crelu", "lrelu", "tanh", "sigmoid", "softplus", "gelu", "swish",
+               "mish", "identity")  # fmt: skip
+"""Names rsl-rl's `resolve_nn_activation` accepts (rsl-rl-lib 5.x; it lower-cases them first)."""
 
 
 @dataclass
@@ -127,26 +132,95 @@ class TrainConfig:
     TF32). Process-wide, set when training starts; no effect on the CPU. Off until its effect on
     learning time is measured (gimwarp.bench_learning --tf32)."""
 
+    def validate(self) -> None:
+        """`validate_train(self)`; config_io.apply_overrides calls it on its result."""
+        validate_train(self)
+
 
 def set_tf32(enabled: bool) -> None:
     """TrainConfig.tf32_matmul: TF32 tensor cores for CUDA float32 matmuls, or torch's default."""
     torch.backends.cuda.matmul.allow_tf32 = bool(enabled)
 
 
-def apply_variant(cfg: TrainConfig) -> TrainConfig:
-    """Validate the variant and set the env fields it needs (history length)."""
+def _fail(name: str, value, allowed: str) -> ValueError:
+    return ValueError(f"TrainConfig.{name} = {value!r} is invalid: allowed {allowed}")
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _check_number(name: str, value, allowed: str, low: float, high: float = math.inf, open_low=False) -> None:
+    """`value` a finite number in [low, high] ((low, high] with open_low), else _fail."""
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    if not (ok and (value > low if open_low else value >= low) and value <= high):
+        raise _fail(name, value, allowed)
+
+
+def _check_int(name: str, value, low: int) -> None:
+    if not (_is_int(value) and value >= low):
+        raise _fail(name, value, f"an integer >= {low}")
+
+
+def _check_dims(name: str, dims) -> None:
+    # rsl-rl's MLP needs at least one hidden layer; gimwarp.models reads a branch's last entry as
+    # its feature width. (rsl-rl's -1, "as wide as the input", is not used here.)
+    if not (isinstance(dims, tuple | list) and dims and all(_is_int(d) and d >= 1 for d in dims)):
+        raise _fail(name, dims, "a non-empty sequence of layer sizes, each an integer >= 1")
+
+
+def validate_train(cfg: TrainConfig) -> None:
+    """Raise ValueError naming the first invalid field of `cfg` (env included) and what is allowed;
+    everything is checked before any env or device work starts."""
     if cfg.variant not in VARIANTS:
-        raise ValueError(f"TrainConfig.variant = {cfg.variant!r} is invalid: allowed {VARIANTS}")
-    if cfg.num_steps_per_env < 1:
-        raise ValueError(f"TrainConfig.num_steps_per_env = {cfg.num_steps_per_env} is invalid: allowed >= 1")
-    if cfg.max_iterations < 0:
-        raise ValueError(f"TrainConfig.max_iterations = {cfg.max_iterations} is invalid: allowed >= 0")
-    if cfg.save_interval < 1:
-        raise ValueError(f"TrainConfig.save_interval = {cfg.save_interval} is invalid: allowed >= 1")
+        raise _fail("variant", cfg.variant, VARIANTS)
+    _check_int("num_steps_per_env", cfg.num_steps_per_env, 1)
+    _check_int("max_iterations", cfg.max_iterations, 0)
+    _check_int("save_interval", cfg.save_interval, 1)
+    p = cfg.ppo
+    if p.schedule not in ("adaptive", "fixed"):
+        raise _fail("ppo.schedule", p.schedule, "'adaptive' or 'fixed'")
+    positive = "a finite number > 0"
+    for name in ("learning_rate", "clip_param", "max_grad_norm", "desired_kl"):
+        _check_number(f"ppo.{name}", getattr(p, name), positive, 0.0, open_low=True)
+    for name in ("entropy_coef", "value_loss_coef"):
+        _check_number(f"ppo.{name}", getattr(p, name), "a finite number >= 0", 0.0)
+    _check_number("ppo.gamma", p.gamma, "a discount in (0, 1]", 0.0, 1.0, open_low=True)
+    _check_number("ppo.lam", p.lam, "a GAE lambda in [0, 1]", 0.0, 1.0)
+    _check_int("ppo.num_learning_epochs", p.num_learning_epochs, 1)
+    _check_int("ppo.num_mini_batches", p.num_mini_batches, 1)
+    batch = cfg.env.num_envs * cfg.num_steps_per_env
+    if p.num_mini_batches > batch:
+        # rsl-rl's storage raises this only at the first update, after a whole rollout.
+        allowed = f"at most env.num_envs x num_steps_per_env = {batch} (one transition per minibatch)"
+        raise _fail("ppo.num_mini_batches", p.num_mini_batches, allowed)
+    n = cfg.policy
+    for name in ("actor_hidden_dims", "critic_hidden_dims", "one_step_branch_dims", "gim_branch_dims"):
+        _check_dims(f"policy.{name}", getattr(n, name))
+    if not (isinstance(n.activation, str) and n.activation.lower() in ACTIVATIONS):
+        raise _fail("policy.activation", n.activation, f"one of {ACTIVATIONS} (rsl-rl's names)")
+    _check_number("policy.init_std", n.init_std, positive, 0.0, open_low=True)
+    e = cfg.estimator
+    _check_int("estimator.latent_dim", e.latent_dim, 1)
+    _check_int("estimator.num_prototypes", e.num_prototypes, 1)
+    _check_dims("estimator.hidden_dims", e.hidden_dims)
+    for name in ("temperature", "sinkhorn_eps", "max_grad_norm"):
+        _check_number(f"estimator.{name}", getattr(e, name), positive, 0.0, open_low=True)
+    _check_int("estimator.sinkhorn_iters", e.sinkhorn_iters, 1)
+    validate(cfg.env)
+
+
+def apply_variant(cfg: TrainConfig) -> TrainConfig:
+    """Set the env fields the variant needs (history length) and validate the result
+    (`validate_train`; config_io.apply_overrides validates again after --overrides)."""
+    if cfg.variant not in VARIANTS:
+        raise _fail("variant", cfg.variant, VARIANTS)
     obs = cfg.env.observations
     history = _HISTORY_LENGTH.get(cfg.variant, 6)
     obs = dataclasses.replace(obs, history_length=history)
-    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, observations=obs))
+    cfg = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, observations=obs))
+    validate_train(cfg)
+    return cfg
 
 
 def rsl_rl_config(cfg: TrainConfig, run_name: str = "") -> dict:

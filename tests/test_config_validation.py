@@ -1,0 +1,174 @@
+"""Config validation: every bad value of EnvConfig and TrainConfig fails with a ValueError naming its
+dotted field and what is allowed, before any env is built; "null" overrides of optional fields."""
+
+import math
+import re
+
+import pytest
+
+import train
+from gimwarp.config import EnvConfig, mjcf_facts, replace, validate
+from gimwarp.config_io import apply_overrides
+from gimwarp.train_config import ACTIVATIONS, TrainConfig, apply_variant, validate_train
+from kernels.gim import MAX_WINDOW
+
+
+def test_mjcf_facts_match_the_compiled_model():
+    import mujoco
+
+    from assets import go2
+
+    mjm = mujoco.MjModel.from_xml_path(str(go2.GO2_XML))
+    timestep, base_mass = mjcf_facts()
+    assert timestep == pytest.approx(mjm.opt.timestep)
+    assert base_mass == pytest.approx(mjm.body_mass[mjm.body(go2.BASE_BODY).id])
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "allowed"),
+    [
+        ("domain_rand.payload", (-10.0, 2.0), "low > -6.921 kg"),
+        ("domain_rand.payload", (-6.921, 2.0), "nominal base mass"),
+        ("observations.clip", 0.0, "a positive number"),
+        ("observations.clip", -1.0, "a positive number"),
+        ("commands.wz_limit", -1.0, ">= 0"),
+        ("commands.heading_stiffness", -0.5, ">= 0"),
+        ("commands.heading_stiffness", math.nan, "finite"),
+        ("commands.curriculum_step", 0.0, "> 0"),
+        ("commands.curriculum_threshold", 1.0, r"\[0, 1\)"),
+        ("commands.curriculum_threshold", -0.1, r"\[0, 1\)"),
+        ("commands.curriculum_min_iterations", -1, ">= 0"),
+        ("commands.curriculum_min_iterations", 2.5, "an integer"),
+        ("terrain.friction", 0.0, "positive"),
+        ("terrain.friction", math.inf, "finite"),
+        ("episode_length_s", 0.01, r"more than 0\.01 s"),  # 0.5 policy steps rounds to 0
+        ("episode_length_s", math.inf, "finite"),
+        ("sim.compile_workers", "2", "None .* or an integer >= 1"),
+        ("sim.compile_workers", 2.5, "None .* or an integer >= 1"),
+        ("sim.compile_workers", True, "None .* or an integer >= 1"),
+        ("observations.gim_window", MAX_WINDOW + 1, rf"\[1, {MAX_WINDOW}\]"),
+        ("observations.gim_window", 6.0, "an integer"),
+    ],
+)
+def test_bad_env_values_name_their_field(field, value, allowed):
+    with pytest.raises(ValueError, match=rf"EnvConfig\.{re.escape(field)} = .* allowed .*{allowed}"):
+        validate(replace(EnvConfig(), **{field: value}))
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {"domain_rand.payload": (-6.9, 2.0)},
+        {"observations.gim_window": None},
+        {"observations.gim_window": MAX_WINDOW},
+        {"episode_length_s": 0.011},  # 0.55 policy steps: one
+        {"sim.decimation": 1, "episode_length_s": 0.003, "domain_rand.max_delay_substeps": 1},
+        {"commands.curriculum_threshold": 0.0, "commands.curriculum_min_iterations": 0},
+        {"commands.heading_stiffness": 0.0, "commands.wz_limit": 0.0},
+        {"sim.compile_workers": 1},
+    ],
+)
+def test_edge_values_are_accepted(changes):
+    validate(replace(EnvConfig(), **changes))
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "allowed"),
+    [
+        ("ppo.schedule", "cosine", "'adaptive' or 'fixed'"),
+        ("ppo.learning_rate", 0.0, "> 0"),
+        ("ppo.learning_rate", math.nan, "> 0"),
+        ("ppo.clip_param", -0.2, "> 0"),
+        ("ppo.gamma", 0.0, r"\(0, 1\]"),
+        ("ppo.gamma", 1.01, r"\(0, 1\]"),
+        ("ppo.lam", -0.1, r"\[0, 1\]"),
+        ("ppo.lam", 1.5, r"\[0, 1\]"),
+        ("ppo.num_learning_epochs", 0, ">= 1"),
+        ("ppo.num_mini_batches", 0, ">= 1"),
+        ("ppo.num_mini_batches", 4096 * 24 + 1, "at most env.num_envs x num_steps_per_env"),
+        ("ppo.max_grad_norm", 0.0, "> 0"),
+        ("ppo.desired_kl", 0.0, "> 0"),
+        ("ppo.entropy_coef", -0.01, ">= 0"),
+        ("ppo.value_loss_coef", -1.0, ">= 0"),
+        ("policy.init_std", 0.0, "> 0"),
+        ("policy.actor_hidden_dims", (512, 0, 128), "integer >= 1"),
+        ("policy.critic_hidden_dims", (), "non-empty"),
+        ("policy.one_step_branch_dims", (), "non-empty"),
+        ("policy.gim_branch_dims", (256, 12.5), "integer >= 1"),
+        ("policy.activation", "leaky", "'elu'"),
+        ("estimator.latent_dim", 0, ">= 1"),
+        ("estimator.num_prototypes", 0, ">= 1"),
+        ("estimator.hidden_dims", (128, -1), "integer >= 1"),
+        ("estimator.temperature", 0.0, "> 0"),
+        ("estimator.sinkhorn_eps", -0.05, "> 0"),
+        ("estimator.sinkhorn_iters", 0, ">= 1"),
+        ("estimator.max_grad_norm", 0.0, "> 0"),
+        ("num_steps_per_env", 0, ">= 1"),
+        ("max_iterations", -1, ">= 0"),
+        ("save_interval", 0, ">= 1"),
+        ("variant", "gim", "gimloco"),
+    ],
+)
+def test_bad_train_values_name_their_field(field, value, allowed):
+    cfg = replace(TrainConfig(), **{field: value})
+    pattern = rf"TrainConfig\.{re.escape(field)} = .* allowed .*{allowed}"
+    with pytest.raises(ValueError, match=pattern):
+        validate_train(cfg)
+    with pytest.raises(ValueError, match=pattern):
+        apply_variant(cfg)
+
+
+def test_train_validation_covers_the_env():
+    with pytest.raises(ValueError, match=r"EnvConfig\.observations\.clip"):
+        validate_train(replace(TrainConfig(), **{"env.observations.clip": 0.0}))
+
+
+def test_every_activation_resolves_in_rsl_rl():
+    from rsl_rl.utils import resolve_nn_activation
+
+    for name in ACTIVATIONS:
+        resolve_nn_activation(name)
+    validate_train(replace(TrainConfig(), **{"policy.activation": "ReLU"}))  # rsl-rl lower-cases
+
+
+def test_null_overrides_an_optional_field_only():
+    cfg = apply_overrides(TrainConfig(), ["env.observations.gim_window=null", "env.sim.compile_workers=2"])
+    assert cfg.env.observations.gim_window is None and cfg.env.sim.compile_workers == 2
+    back = apply_overrides(cfg, ["env.observations.gim_window=8", "env.sim.compile_workers=null"])
+    assert back.env.observations.gim_window == 8 and back.env.sim.compile_workers is None
+    for item in ("env.sim.njmax=null", "env.rewards.weights.collision=null", "ppo.gamma=null"):
+        with pytest.raises(ValueError, match=rf"{re.escape(item)}.*got None \(null only for"):
+            apply_overrides(TrainConfig(), [item])
+
+
+def test_overrides_are_validated():
+    with pytest.raises(ValueError, match=r"TrainConfig\.ppo\.gamma = 2"):
+        apply_overrides(TrainConfig(), ["ppo.gamma=2"])
+    with pytest.raises(ValueError, match=r"EnvConfig\.observations\.gim_window = 40000"):
+        apply_overrides(TrainConfig(), ["env.observations.gim_window=40000"])
+
+
+@pytest.mark.parametrize(
+    ("override", "field"),
+    [
+        ("ppo.schedule=cosine", "ppo.schedule"),
+        ("ppo.gamma=1.5", "ppo.gamma"),
+        ("policy.activation=leaky", "policy.activation"),
+        ("estimator.sinkhorn_iters=0", "estimator.sinkhorn_iters"),
+        ("env.domain_rand.payload=[-10,2]", "domain_rand.payload"),
+        ("env.commands.wz_limit=-1", "commands.wz_limit"),
+        ("env.episode_length_s=0.001", "episode_length_s"),
+        ('env.sim.compile_workers="2"', "sim.compile_workers"),
+        ("env.terrain.grid.types.stairs.tread=0", "types.stairs.tread"),
+    ],
+)
+def test_train_cli_rejects_bad_overrides_before_any_work(override, field):
+    """train.build_config (the CLI's config, before the device and the env) names the field."""
+    args = train.TrainArgs(device="cpu", overrides=(override,))
+    with pytest.raises(ValueError, match=re.escape(field)):
+        train.build_config(args, on_gpu=False)
+
+
+def test_train_cli_accepts_a_null_gim_window():
+    args = train.TrainArgs(device="cpu", overrides=("env.observations.gim_window=null",))
+    assert train.build_config(args, on_gpu=False).env.observations.gim_window is None
