@@ -214,7 +214,8 @@ class DomainRandConfig:
     push_max_vel: float = 1.0
     """Pushes set the base xy velocity to U(-max, max) m/s per axis."""
     force_max: float = 30.0
-    """Continuous disturbance force on the base, U(-max, max) N per axis; 0 disables it."""
+    """Continuous disturbance force on the base, U(-max, max) N per axis of the base frame (held in
+    that frame, like HIMloco's LOCAL_SPACE force, and observed by the critic there); 0 disables it."""
     force_interval_steps: int = 8
     """Policy steps between resamples of the disturbance force."""
 
@@ -250,15 +251,20 @@ class TerminationConfig:
     min_base_height: float = 0.1
     """Terminate when the base centre is lower than this above the terrain under it (m): lying on
     the ground, or off the edge of the heightfield."""
-    diverged_speed: float = 1000.0
-    """A generalised velocity entry above this (m/s or rad/s) marks the env's state as diverged
-    (exploding contacts), as NaN/inf does: it terminates, gets reward 0 for that step and counts in
-    Robustness/diverged_resets. Far above the Go2's 30 rad/s joint limit (GO2.md) because this model
-    reaches much more without diverging to NaN: `python scripts/probe_speeds.py` (64 envs x 300
-    steps on the grid, CPU, commit e119052, 2026-12-15) saw joints at up to 529 rad/s under random
-    actions of +-1 with no reset at this bound; under +-3, 54 resets at 1000 and 148 at 100, and
-    speeds up to 981 rad/s among the envs that stayed below 1000. The exploded states of the H100
-    grid runs gave foot_clearance episode sums near -1e13, far beyond any of these."""
+    diverged_speed: float = 100.0
+    """A generalised velocity entry above this (rad/s for the base's rotation and the joints, m/s
+    for the base's translation) marks the env's state as diverged (exploding contacts), as NaN/inf
+    does: it terminates, gets reward 0 and the standing estimator target for that step, and counts
+    in Robustness/diverged_resets. The Go2's joints are limited to 30.1 / 30.1 / 15.7 rad/s
+    (GO2.md); a trained policy's rollouts with exploration noise peak at 31 rad/s (99.9th
+    percentile) and 130 rad/s at most (`python scripts/probe_outliers.py`, NOTES.md "Exploded envs
+    in the estimator's loss"). The earlier bound, 1000, let exploded envs run on until a tilt or
+    height termination and feed the estimator terminal velocities of up to 50 m/s."""
+    diverged_lin_speed: float = 5.0
+    """The same for the base's linear speed, m/s (the norm of its world velocity): past a Go2's
+    top speed (~3.5-4 m/s) and twice the fastest command. Healthy rollouts of the probe above peak
+    at 2.3 m/s (99.9th percentile); the exploded terminal states it found move at 5.2-50 m/s and
+    made 92 % of the estimator's velocity MSE."""
 
 
 @dataclass
@@ -468,8 +474,10 @@ def validate(cfg: EnvConfig) -> None:
             raise _fail(f"init.{name}", getattr(cfg.init, name), "a non-negative number")
     if not 0 < cfg.termination.max_tilt <= math.pi:
         raise _fail("termination.max_tilt", cfg.termination.max_tilt, "an angle in (0, pi] rad")
-    if not (math.isfinite(cfg.termination.diverged_speed) and cfg.termination.diverged_speed > 0):
-        raise _fail("termination.diverged_speed", cfg.termination.diverged_speed, "a positive finite speed")
+    for name in ("diverged_speed", "diverged_lin_speed"):
+        value = getattr(cfg.termination, name)
+        if not (math.isfinite(value) and value > 0):
+            raise _fail(f"termination.{name}", value, "a positive finite speed")
 
 
 def replace(cfg, **changes):

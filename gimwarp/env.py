@@ -175,6 +175,7 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
         state.robot_state(
             self.foot_body,
             self.cfg.termination.diverged_speed,
+            self.cfg.termination.diverged_lin_speed,
             d.qpos,
             d.qvel,
             d.xpos,
@@ -273,6 +274,7 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
             self.joint_pos,
             self.joint_vel,
             self.action,
+            self.diverged,
             self.estimator_target,
         )
         resets.log_finished_episodes(
@@ -367,6 +369,7 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
             dr.push_max_vel,
             dr.force_interval_steps,
             dr.force_max,
+            self.d.qpos,
             self.d.qvel,
             self.force,
             self.d.xfrc_applied,

@@ -3,7 +3,7 @@ the stacked history and the estimator's next-step targets.
 
 Actor o_t (45, docs/RECIPE.md):  [cmd * cmd_scale (3), ang_vel * 0.25 (3), gravity (3),
     (q - q0) * 1 (12), qd * 0.05 (12), previous action (12)] + uniform noise, clipped.
-Critic (238):  noiseless o_t (45), lin_vel * 2 (3), disturbance force * force_scale (3),
+Critic (238):  noiseless o_t (45), lin_vel * 2 (3), disturbance force (base frame) * force_scale (3),
     height scan (187) = clip(base_z - 0.5 - h, -1, 1) * 5 at a 17 x 11 grid (x in [-0.8, 0.8],
     y in [-0.5, 0.5], 0.1 m apart) turned by the base yaw only.
 Estimator target (45): noiseless o_t without the command (42), lin_vel * 2 (3): the next-step
@@ -188,10 +188,19 @@ def _compute_estimator_target(
     joint_pos: wp.array2d(dtype=float),
     joint_vel: wp.array2d(dtype=float),
     action: wp.array2d(dtype=float),
+    diverged: wp.array(dtype=int),
     # out
     target_out: wp.array2d(dtype=float),
 ):
     worldid = wp.tid()
+    if diverged[worldid] != 0:
+        # An exploded (or NaN) state has no next state worth predicting; its velocities, clipped,
+        # would still be 10-1000x an ordinary sample's error and dominate the estimator's MSE.
+        # Its target is the nominal standing state instead: zeros, gravity straight down.
+        for i in range(target_out.shape[1]):
+            target_out[worldid, i] = 0.0
+        target_out[worldid, 8 - 3] = -1.0  # obs index 8: projected gravity z
+        return
     lim = scales.clip
     for i in range(3, NUM_ACTOR_OBS):
         v = _proprio_value(
@@ -281,7 +290,7 @@ def observations(
       base_pos, base_lin_vel, base_ang_vel, projected_gravity: (nworld,) vec3 (kernels.state).
       joint_pos, joint_vel: (nworld, 12).
       action: (nworld, 12) the action applied in the step just simulated.
-      force: (nworld,) disturbance force on the base, N.
+      force: (nworld,) disturbance force on the base, N, base frame (kernels.randomisation).
       heights: (nworld, 187) terrain_heights() scan output.
       actor_out: (nworld, 45).
       critic_out: (nworld, 238).
@@ -319,11 +328,14 @@ def estimator_target(
     joint_pos: wp.array,
     joint_vel: wp.array,
     action: wp.array,
+    diverged: wp.array,
     target_out: wp.array,
 ):
     """Write the estimator's next-step target (nworld, 45) from the current (pre-reset) state.
 
     Layout: noiseless o_t[3:45] (ang_vel, gravity, q - q0, qd, action: 42), lin_vel * scale (3).
+    diverged: (nworld,) int, 1 where the state diverged (kernels.state): those worlds get the
+    nominal standing target (all zeros but projected gravity z = -1), not their exploded state.
     """
     wp.launch(
         _compute_estimator_target,
@@ -337,6 +349,7 @@ def estimator_target(
             joint_pos,
             joint_vel,
             action,
+            diverged,
         ],
         outputs=[target_out],
     )

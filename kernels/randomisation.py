@@ -99,6 +99,7 @@ def _apply_disturbances(
     push_max_vel: float,
     force_interval: int,
     force_max: float,
+    qpos: wp.array2d(dtype=float),
     # out
     qvel_out: wp.array2d(dtype=float),
     force_out: wp.array(dtype=wp.vec3),
@@ -110,15 +111,19 @@ def _apply_disturbances(
         rng = env_rng(seed, STREAM_PUSH, step[0], worldid)
         qvel_out[worldid, 0] = scale_unit(wp.randf(rng), -push_max_vel, push_max_vel)
         qvel_out[worldid, 1] = scale_unit(wp.randf(rng), -push_max_vel, push_max_vel)
-    if force_max > 0.0 and t % force_interval == 0:
-        rng = env_rng(seed, STREAM_FORCE, step[0], worldid)
-        f = wp.vec3(
-            scale_unit(wp.randf(rng), -force_max, force_max),
-            scale_unit(wp.randf(rng), -force_max, force_max),
-            scale_unit(wp.randf(rng), -force_max, force_max),
-        )
-        force_out[worldid] = f
-        # xfrc_applied is (force; torque) in the world frame at the body's centre of mass.
+    if force_max > 0.0:
+        if t % force_interval == 0:
+            rng = env_rng(seed, STREAM_FORCE, step[0], worldid)
+            force_out[worldid] = wp.vec3(
+                scale_unit(wp.randf(rng), -force_max, force_max),
+                scale_unit(wp.randf(rng), -force_max, force_max),
+                scale_unit(wp.randf(rng), -force_max, force_max),
+            )
+        # The force is held in the base frame (HIMloco's LOCAL_SPACE), so the critic reads it in
+        # the frame of its other inputs. xfrc_applied is (force; torque) in the world frame at the
+        # body's centre of mass: rotated by the base's current orientation every policy step.
+        q = wp.quat(qpos[worldid, 4], qpos[worldid, 5], qpos[worldid, 6], qpos[worldid, 3])
+        f = wp.quat_rotate(q, force_out[worldid])
         xfrc_applied_out[worldid, base_body] = wp.spatial_vector(f, wp.vec3(0.0))
 
 
@@ -193,25 +198,38 @@ def apply_disturbances(
     push_max_vel: float,
     force_interval: int,
     force_max: float,
+    qpos: wp.array,
     qvel_out: wp.array,
     force_out: wp.array,
     xfrc_applied_out: wp.array,
 ):
     """Pushes and the continuous base force, on each env's episode clock.
 
-    Every `push_interval` policy steps (0 = off) the base xy velocity is set to U(-max, max); every
-    `force_interval` steps the base force is redrawn from U(-force_max, force_max)^3 (0 = off) and
-    held in xfrc_applied until the next draw.
+    Every `push_interval` policy steps (0 = off) the base xy velocity (world frame, as legged_gym's
+    push) is set to U(-max, max); every `force_interval` steps the base force is redrawn from
+    U(-force_max, force_max)^3 in the base frame (0 = off) and held there until the next draw, its
+    world-frame value R(q) f written to xfrc_applied on every call (the base turns under it).
 
     Args:
       seed, step: run seed and (1,) env-step counter. episode_step: (nworld,).
       base_body: body id of the base.
-      qvel_out: (nworld, nv). force_out: (nworld,) vec3 (the critic observes it).
-      xfrc_applied_out: (nworld, nbody) MuJoCo Warp applied forces.
+      qpos: (nworld, nq), a free-joint base first (its quaternion w, x, y, z at 3..6).
+      qvel_out: (nworld, nv). force_out: (nworld,) vec3, base frame (the critic observes it).
+      xfrc_applied_out: (nworld, nbody) MuJoCo Warp applied forces (world frame).
     """
     wp.launch(
         _apply_disturbances,
         dim=episode_step.shape[0],
-        inputs=[seed, step, episode_step, base_body, push_interval, push_max_vel, force_interval, force_max],
+        inputs=[
+            seed,
+            step,
+            episode_step,
+            base_body,
+            push_interval,
+            push_max_vel,
+            force_interval,
+            force_max,
+            qpos,
+        ],
         outputs=[qvel_out, force_out, xfrc_applied_out],
     )

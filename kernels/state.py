@@ -29,6 +29,7 @@ def _compute_robot_state(
     # in
     foot_body: wp.array(dtype=int),
     max_speed: float,
+    max_lin_speed: float,
     qpos: wp.array2d(dtype=float),
     qvel: wp.array2d(dtype=float),
     xpos: wp.array2d(dtype=wp.vec3),
@@ -69,6 +70,7 @@ def _compute_robot_state(
     for i in range(qvel.shape[1]):
         # written so that NaN fails it too
         ok = ok & int(wp.abs(qvel[worldid, i]) <= max_speed)
+    ok = ok & int(wp.length(v_world) <= max_lin_speed)
     diverged_out[worldid] = 1 - ok
 
     for j in range(joint_pos_out.shape[1]):
@@ -123,6 +125,7 @@ def _accumulate_contacts(
 def robot_state(
     foot_body: wp.array,
     max_speed: float,
+    max_lin_speed: float,
     qpos: wp.array,
     qvel: wp.array,
     xpos: wp.array,
@@ -150,6 +153,7 @@ def robot_state(
     Args:
       foot_body: (4,) body ids of the feet, policy leg order.
       max_speed: a |qvel| entry above this (m/s, rad/s) marks the world as diverged.
+      max_lin_speed: so does a base (free joint) linear speed above this, m/s.
       qpos, qvel: (nworld, nq), (nworld, nv) MuJoCo Warp state; a floating base first.
       xpos, subtree_com: (nworld, nbody) body positions and subtree centres of mass.
       cvel: (nworld, nbody) com-based spatial velocities.
@@ -161,12 +165,13 @@ def robot_state(
       joint_pos_out, joint_vel_out: (nworld, 12) joint angles and velocities.
       foot_pos_out, foot_vel_out: (nworld, 4) feet positions and velocities, world frame.
       foot_contact_out, base_contact_out, leg_contact_out: cleared (see contact_flags).
-      diverged_out: (nworld,) 1 where qpos or qvel holds NaN or inf, or |qvel| exceeds max_speed.
+      diverged_out: (nworld,) 1 where qpos or qvel holds NaN or inf, a |qvel| entry exceeds
+        max_speed or the base's linear speed max_lin_speed.
     """
     wp.launch(
         _compute_robot_state,
         dim=qpos.shape[0],
-        inputs=[foot_body, float(max_speed), qpos, qvel, xpos, subtree_com, cvel],
+        inputs=[foot_body, float(max_speed), float(max_lin_speed), qpos, qvel, xpos, subtree_com, cvel],
         outputs=[
             base_pos_out,
             base_quat_out,

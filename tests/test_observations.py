@@ -192,11 +192,12 @@ def test_observation_clipping(device):
     assert np.all(np.abs(noisy) <= F32(clip))  # noise is added before clipping
 
 
-def _estimator_target(x, scales) -> np.ndarray:
+def _estimator_target(x, scales, diverged=None) -> np.ndarray:
     a = _to_warp(x)
     target = wp.zeros((N, NUM_ESTIMATOR_TARGET), dtype=float)
     keys = ("default_qpos", "base_lin_vel", "base_ang_vel", "projected_gravity", "joint_pos", "joint_vel")
-    estimator_target(scales, *(a[k] for k in keys), a["action"], target)
+    flags = wp.array(np.zeros(N, dtype=np.int32) if diverged is None else diverged.astype(np.int32))
+    estimator_target(scales, *(a[k] for k in keys), a["action"], flags, target)
     return target.numpy()
 
 
@@ -213,6 +214,21 @@ def test_estimator_target_layout(device):
     ref = np.concatenate([ref_critic[:, 3:45], ref_critic[:, 45:48]], 1)
     np.testing.assert_allclose(clipped, ref, rtol=1e-6, atol=1e-6)
     assert np.any(np.abs(clipped) == F32(1.5))
+
+
+def test_estimator_target_of_a_diverged_state_is_standing(device):
+    """A diverged world's target is the nominal standing state (zeros, gravity z -1), whatever
+    its exploded velocities; the other worlds keep theirs."""
+    x = _inputs(np.random.default_rng(5), big=50.0)
+    diverged = np.zeros(N, dtype=bool)
+    diverged[::3] = True
+    with wp.ScopedDevice(device):
+        plain = _estimator_target(x, _scales())
+        target = _estimator_target(x, _scales(), diverged)
+    standing = np.zeros(NUM_ESTIMATOR_TARGET, dtype=F32)
+    standing[5] = -1.0  # projected gravity z: obs index 8, target index 8 - 3
+    np.testing.assert_array_equal(target[diverged], np.broadcast_to(standing, target[diverged].shape))
+    np.testing.assert_array_equal(target[~diverged], plain[~diverged])
 
 
 def test_update_history(device):

@@ -139,7 +139,13 @@ def test_resample_actuation(device):
     assert counts.min() > 0.15 * new.sum()  # roughly uniform
 
 
-def _disturb(episode_step, qvel, force, xfrc, push_interval, push_max, force_interval, force_max, step=9):
+def _disturb(
+    episode_step, qvel, force, xfrc, push_interval, push_max, force_interval, force_max, step=9, qpos=None
+):
+    n = len(episode_step)
+    if qpos is None:
+        qpos = np.zeros((n, NQ), F32)
+        qpos[:, 3] = 1.0  # upright: base frame = world frame
     q, f, x = wp.array(qvel), wp.array(force, dtype=wp.vec3), wp.array(xfrc, dtype=wp.spatial_vector)
     apply_disturbances(
         2,
@@ -150,6 +156,7 @@ def _disturb(episode_step, qvel, force, xfrc, push_interval, push_max, force_int
         push_max,
         force_interval,
         force_max,
+        wp.array(qpos),
         q,
         f,
         x,
@@ -157,7 +164,22 @@ def _disturb(episode_step, qvel, force, xfrc, push_interval, push_max, force_int
     return q.numpy(), f.numpy(), x.numpy()
 
 
-BASE, NBODY, NV = 1, 17, 18
+BASE, NBODY, NQ, NV = 1, 17, 19, 18
+
+
+def _rotate(qpos: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """v (n, 3) from the base frame to the world by the free joint's quaternion (w, x, y, z), in
+    float64 via the rotation matrix (an independent route from Warp's quat_rotate)."""
+    w, x, y, z = (qpos[:, k].astype(np.float64) for k in range(3, 7))
+    R = np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+    return np.einsum("nij,nj->ni", R, v)
 
 
 def test_apply_disturbances(device):
@@ -187,10 +209,10 @@ def test_apply_disturbances(device):
     assert np.all(np.abs(f[drawn]) <= 30.0) and np.abs(f[drawn]).max() > 20.0
     assert len(np.unique(f[drawn][:, 0])) == drawn.sum()
     assert np.all(f_later[drawn] != f[drawn])
-    # xfrc_applied of the base = (force; zero torque) where drawn; other bodies and envs untouched
-    np.testing.assert_array_equal(x[drawn][:, BASE, :3], f[drawn])
-    np.testing.assert_array_equal(x[drawn][:, BASE, 3:], 0.0)
-    np.testing.assert_array_equal(x[~drawn], xfrc[~drawn])
+    # xfrc_applied of the base = (force; zero torque) in every env (upright: the frames agree),
+    # drawn or held; other bodies untouched
+    np.testing.assert_array_equal(x[:, BASE, :3], f)
+    np.testing.assert_array_equal(x[:, BASE, 3:], 0.0)
     others = np.arange(NBODY) != BASE
     np.testing.assert_array_equal(x[:, others], xfrc[:, others])
     # 0 switches each off
@@ -217,3 +239,29 @@ def test_apply_disturbances_force_held_over_an_episode(device):
     assert np.all(seen[0] != 0.0)  # drawn at episode step 0 already
     changed = np.any(seen[1:] != seen[:-1], axis=(1, 2))
     np.testing.assert_array_equal(np.flatnonzero(changed) + 1, [8, 16, 24])
+
+
+def test_disturbance_force_is_held_in_the_base_frame(device):
+    """The force is drawn and held in the base frame (the critic's frame); xfrc_applied gets it in
+    the world frame, rotated by each env's current orientation on every call, drawn or held."""
+    n, every = 16, 8
+    rng = np.random.default_rng(4)
+    qpos = rng.normal(size=(n, NQ)).astype(F32)
+    quat = rng.normal(size=(n, 4))
+    qpos[:, 3:7] = quat / np.linalg.norm(quat, axis=1, keepdims=True)
+    force = rng.normal(size=(n, 3)).astype(F32)
+    steps = np.array([0, 3] * (n // 2), np.int32)  # half drawn now, half held
+    with wp.ScopedDevice(device):
+        _, f, x = _disturb(
+            steps, np.zeros((n, NV), F32), force, np.zeros((n, NBODY, 6), F32), 0, 1.0, every, 30.0, qpos=qpos
+        )
+        turned = qpos.copy()
+        turned[:, 3:7] = np.roll(qpos[:, 3:7], 1, axis=0)  # the bases turn; the force stays put
+        _, f2, x2 = _disturb(
+            np.full(n, 3, np.int32), np.zeros((n, NV), F32), f, x, 0, 1.0, every, 30.0, qpos=turned
+        )
+    np.testing.assert_array_equal(f[1::2], force[1::2])  # held, in the base frame
+    np.testing.assert_allclose(x[:, BASE, :3], _rotate(qpos, f), rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(f2, f)
+    np.testing.assert_allclose(x2[:, BASE, :3], _rotate(turned, f), rtol=1e-5, atol=1e-5)
+    assert np.abs(x2[:, BASE, :3] - x[:, BASE, :3]).max() > 1.0

@@ -40,7 +40,7 @@ def _warp_data(mjm, qpos, qvel):
     return m, d
 
 
-def _run_robot_state(mjm, d, n, max_speed=1e6):
+def _run_robot_state(mjm, d, n, max_speed=1e6, max_lin_speed=1e6):
     foot_body = wp.array([mjm.body(b).id for b in go2.FOOT_BODIES], dtype=int)
     z = wp.zeros
     out = {
@@ -59,7 +59,9 @@ def _run_robot_state(mjm, d, n, max_speed=1e6):
         "leg_contact": wp.full(n, 255, dtype=int),
         "diverged": wp.full(n, 7, dtype=int),
     }
-    robot_state(foot_body, max_speed, d.qpos, d.qvel, d.xpos, d.subtree_com, d.cvel, *out.values())
+    robot_state(
+        foot_body, max_speed, max_lin_speed, d.qpos, d.qvel, d.xpos, d.subtree_com, d.cvel, *out.values()
+    )
     return out
 
 
@@ -151,6 +153,19 @@ def test_speed_beyond_the_bound_marks_the_world_diverged(mjm, device):
     with wp.ScopedDevice(device):
         _, d = _warp_data(mjm, qpos, qvel)
         out = _run_robot_state(mjm, d, 4, max_speed=50.0)
+        np.testing.assert_array_equal(out["diverged"].numpy(), [0, 0, 1, 1])
+
+
+def test_base_linear_speed_beyond_its_bound_marks_the_world_diverged(mjm, device):
+    """The base's linear speed has its own, tighter bound (the norm of the free joint's linear
+    velocity: 3-4-0 is 5 m/s), inclusive like the other."""
+    rng = np.random.default_rng(3)
+    qpos, qvel = _random_states(mjm, rng, 4)
+    qvel[:, :3] = [[0.0, 0.0, 0.0], [3.0, 4.0, 0.0], [3.0, 4.0, 0.1], [0.0, 0.0, -5.2]]
+    qvel[:, 3:] = np.clip(qvel[:, 3:], -20.0, 20.0)
+    with wp.ScopedDevice(device):
+        _, d = _warp_data(mjm, qpos, qvel)
+        out = _run_robot_state(mjm, d, 4, max_speed=50.0, max_lin_speed=5.0)
         np.testing.assert_array_equal(out["diverged"].numpy(), [0, 0, 1, 1])
 
 
