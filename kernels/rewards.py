@@ -15,8 +15,10 @@ Terms, in REWARD_TERMS order (v, w: base-frame linear and angular velocity, g: p
   joint_power       sum_j |qd_j| |tau_j|
   base_height       (base_z - terrain_height - target)^2
   foot_clearance    sum_f (p_f,z - clearance_target)^2 * |v_f,xy|, where p_f = R^T (foot - base)
-                    and v_f = R^T foot_vel: the foot's world velocity turned into the base frame,
-                    not its velocity relative to the base (HIMloco's definition)
+                    and v_f = R^T (foot_vel - base_vel): the foot's velocity relative to the
+                    base's linear velocity, in the base frame (HIMloco's definition; a stance foot
+                    of a walking robot moves at -v here, so it is asked to be at the clearance
+                    height too, weighted by the walking speed)
   action_rate       sum_j (a_j - a_prev_j)^2
   smoothness        sum_j (a_j - 2 a_prev_j + a_prev2_j)^2
   collision         number of thigh/calf contacts
@@ -207,7 +209,7 @@ def _compute_rewards(
         clearance = float(0.0)
         for f in range(foot_pos.shape[1]):
             p = wp.quat_rotate_inv(q, foot_pos[worldid, f] - p_base)
-            u = wp.quat_rotate_inv(q, foot_vel[worldid, f])
+            u = wp.quat_rotate_inv(q, foot_vel[worldid, f]) - v  # R^T (v_foot - v_base)
             dz = p[2] - clearance_target
             clearance += dz * dz * wp.sqrt(u[0] * u[0] + u[1] * u[1])
         total += _record_term(s, clearance, worldid, _FOOT_CLEARANCE, episode_sums_out)

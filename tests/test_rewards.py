@@ -121,7 +121,8 @@ def _reference_terms(st: dict[str, np.ndarray]) -> np.ndarray:
     cmd, v, w, g = d["command"], d["base_lin_vel"], d["base_ang_vel"], d["projected_gravity"]
     rot_t = _rotation_matrix(d["base_quat"]).transpose(0, 2, 1)
     foot_b = np.einsum("nij,nfj->nfi", rot_t, d["foot_pos"] - d["base_pos"][:, None, :])
-    foot_vel_b = np.einsum("nij,nfj->nfi", rot_t, d["foot_vel"])
+    # relative to the base's linear velocity (HIMloco): R^T v_foot - v_base (v_base already R^T v)
+    foot_vel_b = np.einsum("nij,nfj->nfi", rot_t, d["foot_vel"]) - v[:, None, :]
     foot_speed_xy = np.linalg.norm(foot_vel_b[..., :2], axis=-1)
     q = d["joint_pos"]
     terms = {
@@ -324,6 +325,19 @@ def test_foot_clearance_measured_in_base_frame(device):
     st["foot_vel"][0, 0] = [0.0, 0.0, 2.0]
     reward, _ = _Rewards(device, _one_hot("foot_clearance"), 1).step(st)
     np.testing.assert_allclose(reward[0], 0.2**2 * 2.0, rtol=1e-5)
+
+
+def test_foot_clearance_uses_the_velocity_relative_to_the_base(device):
+    # The base walks forward at 1 m/s with a foot planted (world velocity 0), 0.1 m off the
+    # clearance target: relative to the base the foot moves at 1 m/s, so it counts 0.1^2 * 1; a
+    # foot moving with the base counts nothing.
+    st = _static_state()
+    st["base_lin_vel"][0] = [1.0, 0.0, 0.0]
+    st["foot_pos"][0] = st["base_pos"][0] + [0.2, 0.0, PARAMS["clearance_target"] + 0.1]
+    st["foot_vel"][0] = 0.0
+    st["foot_vel"][0, 1:] = [1.0, 0.0, 0.0]  # feet 1-3 swing along with the base
+    reward, _ = _Rewards(device, _one_hot("foot_clearance"), 1).step(st)
+    np.testing.assert_allclose(reward[0], 0.1**2 * 1.0, rtol=1e-5)
 
 
 def test_limits_collision_height_hand_values(device):
