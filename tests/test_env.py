@@ -91,12 +91,21 @@ def test_observation_groups_are_zero_copy_views(device):
         assert obs[name].data_ptr() == arr.ptr, name
     before = obs["policy"].clone()
     obs2, reward, done, extras = env.step(torch.zeros((4, 12), device=env.device))
-    assert obs2["policy"].data_ptr() == before.data_ptr() or obs2 is obs
+    for name, arr in pairs.items():  # the step returns the same views, rewritten in place
+        assert obs2[name].data_ptr() == arr.ptr, name
+    assert obs2["gim"].data_ptr() == env.gim.state.data_ptr() == obs["gim"].data_ptr()
     assert not torch.equal(obs["policy"], before)  # the same view now holds the new observation
     assert reward.data_ptr() == env.reward.ptr and done.data_ptr() == env.done.ptr
     assert extras["time_outs"].data_ptr() == env.time_out.ptr
-    # the history's newest slot and the GIM state follow the actor observation
+    # the history's newest slot and the GIM state follow the actor observation: the GIM state
+    # of a window-T observer is sum_i A^i B o_{t-i}, so with the history's 6 newest frames (T = 6,
+    # nothing older than the start's held observation) it is the window sum over them
     torch.testing.assert_close(obs["history"][:, :45], obs["policy"])
+    W = torch.from_numpy(env.gim.weights.numpy()).to(obs["policy"])  # (dim, T)
+    dim, T = W.shape
+    frames = obs["history"].reshape(4, -1, 45)[:, :T]  # newest first
+    expected = torch.einsum("ja,nac->ncj", W, frames).reshape(4, 45 * dim)
+    torch.testing.assert_close(obs["gim"], expected, rtol=1e-5, atol=1e-5)
 
 
 def _rollout(seed, device, steps=15):
