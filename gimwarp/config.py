@@ -145,6 +145,9 @@ class ObservationConfig:
     """Eigenvalue of F, per policy step (paper: -0.3)."""
     gim_window: int | None = 6
     """Finite window T in policy steps (paper: 6); None = infinite-horizon GIM."""
+    gim_dt: float = 1.0
+    """Discretisation step of the GIM filter in GIM.md's time unit (1 = one policy step, the
+    paper's convention: its eigenvalue -0.3 is per control step)."""
     gim_reset_mode: str = "hold"
     """"hold" (as if the first observation had been held) or "zero" (empty history)."""
 
@@ -436,6 +439,7 @@ def validate(cfg: EnvConfig) -> None:
             o.gim_window,
             f"None (infinite window) or an integer in [1, {MAX_WINDOW}] (kernels.gim.MAX_WINDOW)",
         )
+    _check_number("observations.gim_dt", o.gim_dt, "a positive finite number", 0.0, open_low=True)
     if o.gim_reset_mode not in ("hold", "zero"):
         raise _fail("observations.gim_reset_mode", o.gim_reset_mode, "'hold' or 'zero'")
     for name in cfg.rewards.weights:

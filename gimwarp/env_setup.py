@@ -157,6 +157,7 @@ class EnvSetupMixin:
             dim=o.gim_dim,
             eigenvalue=o.gim_eigenvalue,
             window=o.gim_window,
+            dt=o.gim_dt,
             device=self.wp_device,
             reset_mode=o.gim_reset_mode,
         )

@@ -52,7 +52,7 @@ from dataclasses import dataclass
 
 import torch
 
-from gimwarp.config import EnvConfig, replace
+from gimwarp.config import EnvConfig, mjcf_facts, replace
 from gimwarp.config_io import atomic_write_text, git_commit
 from terrains import generators as gen
 from terrains.grid import GridConfig, TypesConfig
@@ -223,7 +223,7 @@ def eval_env_config(
 ) -> EnvConfig:
     """The checkpoint's env config turned into Table I's evaluation env (module docstring)."""
     grid_cfg = eval_grid(grid or train_env.terrain.grid, terrain, difficulty, cols)
-    dt = train_env.sim.decimation * 0.005  # go2.xml's physics timestep
+    dt = train_env.sim.decimation * mjcf_facts()[0]  # go2.xml's physics timestep
     lin, ang = command_range.lin, command_range.ang
     return replace(
         train_env,

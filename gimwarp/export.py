@@ -25,6 +25,7 @@ from rsl_rl.utils.utils import resolve_class
 from tensordict import TensorDict
 
 from assets import go2
+from gimwarp.config import mjcf_facts
 from gimwarp.config_io import atomic_write_text, from_dict, to_dict
 from gimwarp.train_config import TrainConfig, rsl_rl_config
 from kernels.gim import gim_matrices, window_weights
@@ -110,7 +111,7 @@ def load_policy(path: str):
 
 def deployment_info(cfg: TrainConfig, rcfg: dict) -> dict:
     o = cfg.env.observations
-    _, _, A, B = gim_matrices(o.gim_dim, o.gim_eigenvalue, 1.0)
+    _, _, A, B = gim_matrices(o.gim_dim, o.gim_eigenvalue, o.gim_dt)
     example = example_observations(cfg)
     groups = rcfg["obs_groups"]["actor"]
     info = {
@@ -122,7 +123,7 @@ def deployment_info(cfg: TrainConfig, rcfg: dict) -> dict:
         "action_scale": cfg.env.control.action_scale,
         "kp": cfg.env.control.kp,
         "kd": cfg.env.control.kd,
-        "policy_dt": cfg.env.sim.decimation * 0.005,
+        "policy_dt": cfg.env.sim.decimation * mjcf_facts()[0],
         "observation": {
             "layout": "cmd*scale(3), ang_vel*scale(3), projected_gravity(3), (q-q0)*scale(12), qd*scale(12), "
             "previous_action(12)",
@@ -137,7 +138,7 @@ def deployment_info(cfg: TrainConfig, rcfg: dict) -> dict:
             "dim": o.gim_dim,
             "eigenvalue": o.gim_eigenvalue,
             "window": o.gim_window,
-            "dt": 1.0,
+            "dt": o.gim_dt,
             "layout": "channel-major: channel c at columns c*dim .. c*dim+dim-1; state covers o_t..o_{t-T+1}",
             "reset": o.gim_reset_mode,
             "A": A.tolist(),

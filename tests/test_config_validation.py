@@ -48,6 +48,8 @@ def test_mjcf_facts_match_the_compiled_model():
         ("sim.compile_workers", True, "None .* or an integer >= 1"),
         ("observations.gim_window", MAX_WINDOW + 1, rf"\[1, {MAX_WINDOW}\]"),
         ("observations.gim_window", 6.0, "an integer"),
+        ("observations.gim_dt", 0.0, "positive"),
+        ("observations.gim_dt", float("nan"), "positive"),
     ],
 )
 def test_bad_env_values_name_their_field(field, value, allowed):

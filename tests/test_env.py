@@ -311,3 +311,18 @@ def test_first_episodes_are_given_the_rest_of_an_episode(device):
     )
     whole = Go2Env(small_cfg(6, **{"init.random_episode_start": False}), device=device)
     np.testing.assert_allclose(whole.episode_given_s.numpy(), whole.cfg.episode_length_s)
+
+
+def test_gim_dt_reaches_the_observer_and_the_export(device):
+    """observations.gim_dt discretises the filter (GIM.md: lambda, m, T and dt are configuration)."""
+    from gimwarp.export import deployment_info
+    from gimwarp.train_config import TrainConfig, rsl_rl_config
+    from kernels.gim import gim_matrices, window_weights
+
+    env = Go2Env(small_cfg(2, **{"observations.gim_dt": 0.5}), device=device)
+    expected = window_weights(*gim_matrices(10, -0.3, 0.5)[2:], 6)
+    np.testing.assert_allclose(env.gim.weights.numpy(), expected, rtol=1e-6)
+    cfg = replace(TrainConfig(), **{"env.observations.gim_dt": 0.5})
+    info = deployment_info(cfg, rsl_rl_config(cfg))
+    assert info["gim"]["dt"] == 0.5
+    np.testing.assert_allclose(np.array(info["gim"]["W"]), expected, rtol=1e-12)
