@@ -205,13 +205,17 @@ class DomainRandConfig:
     com_offset: tuple[float, float] = (-0.05, 0.05)
     """Per-env offset of the base centre of mass, per axis, m (start-up)."""
     kp_factor: tuple[float, float] = (0.9, 1.1)
-    """Per-env, per-joint factor on Kp (resampled at each reset)."""
+    """Per-env, per-joint factor on Kp (resampled at each reset). RECIPE gives only the range;
+    HIMloco draws one factor per env at start-up. Per joint and per reset is the wider spread: a
+    real Go2's twelve motors and their gains do not drift together."""
     kd_factor: tuple[float, float] = (0.9, 1.1)
     """Per-env, per-joint factor on Kd (reset)."""
     motor_strength: tuple[float, float] = (0.9, 1.1)
     """Per-env, per-joint factor on the PD torque (reset)."""
     max_delay_substeps: int = 3
-    """Action delay drawn from U{0..max} physics substeps (reset)."""
+    """Action delay drawn from U{0..max} physics substeps, per env at each reset and held over the
+    episode (RECIPE gives only the range): a fixed latency per episode, as a given robot and
+    control stack has, rather than a jitter redrawn every step."""
     push_interval_s: float = 16.0
     """Seconds between velocity pushes (per env, from its episode start); 0 disables pushes."""
     push_max_vel: float = 1.0

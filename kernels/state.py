@@ -148,7 +148,10 @@ def robot_state(
 ):
     """Fill the per-world robot state from MuJoCo Warp data, and clear the contact flags.
 
-    Safe to run twice per env step (after physics, and again after resets wrote qpos/qvel).
+    Run twice per env step (after physics, and again after resets wrote qpos/qvel): the state it
+    fills is right after either call, but the contact flags are cleared by both and refilled only
+    by contact_flags (after the first): read them between contact_flags and the second call (the
+    rewards and terminations do); after the step they read zero.
 
     Args:
       foot_body: (4,) body ids of the feet, policy leg order.
