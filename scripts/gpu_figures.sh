@@ -64,11 +64,12 @@ if [ "$part" = 6 ]; then
   run bench_learning6_graph 150 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 3 --variants gimloco himloco himloco_tcn ppo --cuda-graph --json-out "$out/bench_learning6_graph.json"
 fi
 if [ "$part" = 7 ]; then
-  run gpu_tests7 120 python -m pytest -q -x -p no:cacheprovider gpu_tests/test_ppo_cuda.py gpu_tests/test_capture_gim.py
-  run bench_gim7 70 python -m kernels.bench_gim --device cuda --physics-mjcf assets/go2/go2.xml
-  run bench_learning7 110 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco ppo --json-out "$out/bench_learning7.json"
-  run bench_learning7_graph 110 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco ppo --cuda-graph --json-out "$out/bench_learning7_graph.json"
-  run bench_learning7_graph_tf32 150 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco himloco_tcn ppo --cuda-graph --tf32 --json-out "$out/bench_learning7_graph_tf32.json"
+  # limits sized for a cold kernel cache: the first env build compiles everything
+  run gpu_tests7 100 python -m pytest -q -x -p no:cacheprovider gpu_tests/test_ppo_cuda.py gpu_tests/test_capture_gim.py
+  run bench_gim7 100 python -m kernels.bench_gim --device cuda --physics-mjcf assets/go2/go2.xml
+  run bench_learning7 170 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco ppo --json-out "$out/bench_learning7.json"
+  run bench_learning7_graph 90 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco ppo --cuda-graph --json-out "$out/bench_learning7_graph.json"
+  run bench_learning7_graph_tf32 120 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco himloco_tcn ppo --cuda-graph --tf32 --json-out "$out/bench_learning7_graph_tf32.json"
 fi
 if [ "$part" = 2 ] || [ "$part" = all ]; then
   run bench_nolegs 60 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 200 --no-startup --no-leg-collisions --json-out "$out/bench_nolegs.json"
