@@ -12,6 +12,7 @@
 #   part 6: what part 5 could not time: gpu_tests (the sync-free update on CUDA included), then
 #           Table IV with GIMPPO's sync-free update, with rsl-rl's loop and with the update's
 #           minibatch step replayed as a CUDA graph, in one call
+#   part 8: part 7 without TF32 and the 16384-env GIM row, in about 6 minutes
 #   part 7: part 6 in under 10 minutes, with the tiled GIM kernel (bench_gim times the
 #           thread-store one beside it) and TF32 matmuls on top of the graph replay
 set -u
@@ -70,6 +71,12 @@ if [ "$part" = 7 ]; then
   run bench_learning7 170 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco ppo --json-out "$out/bench_learning7.json"
   run bench_learning7_graph 90 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco ppo --cuda-graph --json-out "$out/bench_learning7_graph.json"
   run bench_learning7_graph_tf32 120 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco himloco_tcn ppo --cuda-graph --tf32 --json-out "$out/bench_learning7_graph_tf32.json"
+fi
+if [ "$part" = 8 ]; then  # part 7 without TF32, for a call of about 6 minutes
+  run gpu_tests8 80 python -m pytest -q -x -p no:cacheprovider gpu_tests/test_ppo_cuda.py gpu_tests/test_capture_gim.py
+  run bench_gim8 90 python -m kernels.bench_gim --device cuda --physics-mjcf assets/go2/go2.xml --num-envs 4096 65536
+  run bench_learning8 150 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco ppo --json-out "$out/bench_learning8.json"
+  run bench_learning8_graph 80 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco ppo --cuda-graph --json-out "$out/bench_learning8_graph.json"
 fi
 if [ "$part" = 2 ] || [ "$part" = all ]; then
   run bench_nolegs 60 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 200 --no-startup --no-leg-collisions --json-out "$out/bench_nolegs.json"
