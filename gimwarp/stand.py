@@ -1,6 +1,5 @@
-"""N Go2s standing under the PD law in MuJoCo Warp: the simulation the main job runs until the
-learning stack exists, and the smallest end-to-end check that physics + project kernels work on a
-device.
+"""N Go2s standing under the PD law in MuJoCo Warp: the smallest end-to-end check that physics +
+project kernels work on a device (no learning stack involved).
 
     python -m gimwarp.stand --num-envs 4096 --seconds 5 --device cuda
 """
@@ -92,7 +91,7 @@ class StandingGo2:
                     with wp.ScopedCapture() as capture:
                         self._policy_step(decimation)
                     self.graph = capture.graph
-                    policy_steps -= 2
+                    policy_steps -= 1  # the eager step ran; the captured one was recorded, not run
                 for _ in range(max(policy_steps, 0)):
                     wp.capture_launch(self.graph)
             else:
