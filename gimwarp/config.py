@@ -311,18 +311,24 @@ def _check_range(name: str, value: tuple[float, float], low_bound: float | None 
         raise _fail(name, value, f"a (low, high) pair with low >= {low_bound}")
 
 
-def _is_int(value) -> bool:
+def is_int(value) -> bool:
+    """An int that is not a bool (the checks of EnvConfig and TrainConfig)."""
     return isinstance(value, int) and not isinstance(value, bool)
+
+
+def is_number_in(value, low: float, high: float = math.inf, open_low=False, open_high=False) -> bool:
+    """`value` a finite number (not a bool) in [low, high]; open_low / open_high exclude the end."""
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+    if not ok:
+        return False
+    return (value > low if open_low else value >= low) and (value < high if open_high else value <= high)
 
 
 def _check_number(
     name: str, value, allowed: str, low: float, high: float = math.inf, open_low=False, open_high=False
 ) -> None:
     """`value` a finite number in [low, high] (open_low / open_high exclude the end), else _fail."""
-    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-    if not (
-        ok and (value > low if open_low else value >= low) and (value < high if open_high else value <= high)
-    ):
+    if not is_number_in(value, low, high, open_low, open_high):
         raise _fail(name, value, allowed)
 
 
@@ -362,7 +368,7 @@ def validate(cfg: EnvConfig) -> None:
             f"{cfg.sim.decimation} x {timestep:g} s: more than {dt / 2:g} s",
         )
     w = cfg.sim.compile_workers
-    if w is not None and not (_is_int(w) and w >= 1):
+    if w is not None and not (is_int(w) and w >= 1):
         raise _fail("sim.compile_workers", w, "None (one per core) or an integer >= 1")
     if cfg.sim.nconmax < 4:
         raise _fail("sim.nconmax", cfg.sim.nconmax, "an integer >= 4 (one contact per foot)")
@@ -405,7 +411,7 @@ def validate(cfg: EnvConfig) -> None:
     _check_number(
         "commands.curriculum_threshold", c.curriculum_threshold, threshold_allowed, 0.0, 1.0, open_high=True
     )
-    if not (_is_int(c.curriculum_min_iterations) and c.curriculum_min_iterations >= 0):
+    if not (is_int(c.curriculum_min_iterations) and c.curriculum_min_iterations >= 0):
         raise _fail("commands.curriculum_min_iterations", c.curriculum_min_iterations, "an integer >= 0")
     o = cfg.observations
     for name in (
@@ -437,7 +443,7 @@ def validate(cfg: EnvConfig) -> None:
         raise _fail("observations.gim_dim", o.gim_dim, "an integer >= 1")
     if not o.gim_eigenvalue < 0:
         raise _fail("observations.gim_eigenvalue", o.gim_eigenvalue, "a negative number")
-    if o.gim_window is not None and not (_is_int(o.gim_window) and 1 <= o.gim_window <= MAX_WINDOW):
+    if o.gim_window is not None and not (is_int(o.gim_window) and 1 <= o.gim_window <= MAX_WINDOW):
         raise _fail(
             "observations.gim_window",
             o.gim_window,

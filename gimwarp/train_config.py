@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from gimwarp.config import EnvConfig, validate
+from gimwarp.config import EnvConfig, is_int, is_number_in, validate
 
 VARIANTS = ("gimloco", "gimloco_no_gim_input", "gimloco_no_onestep", "himloco", "himloco_tcn", "ppo")
 """Names accepted by --variant (docs/EVAL.md)."""
@@ -146,26 +146,21 @@ def _fail(name: str, value, allowed: str) -> ValueError:
     return ValueError(f"TrainConfig.{name} = {value!r} is invalid: allowed {allowed}")
 
 
-def _is_int(value) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
 def _check_number(name: str, value, allowed: str, low: float, high: float = math.inf, open_low=False) -> None:
     """`value` a finite number in [low, high] ((low, high] with open_low), else _fail."""
-    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-    if not (ok and (value > low if open_low else value >= low) and value <= high):
+    if not is_number_in(value, low, high, open_low):
         raise _fail(name, value, allowed)
 
 
 def _check_int(name: str, value, low: int) -> None:
-    if not (_is_int(value) and value >= low):
+    if not (is_int(value) and value >= low):
         raise _fail(name, value, f"an integer >= {low}")
 
 
 def _check_dims(name: str, dims) -> None:
     # rsl-rl's MLP needs at least one hidden layer; gimwarp.models reads a branch's last entry as
     # its feature width. (rsl-rl's -1, "as wide as the input", is not used here.)
-    if not (isinstance(dims, tuple | list) and dims and all(_is_int(d) and d >= 1 for d in dims)):
+    if not (isinstance(dims, tuple | list) and dims and all(is_int(d) and d >= 1 for d in dims)):
         raise _fail(name, dims, "a non-empty sequence of layer sizes, each an integer >= 1")
 
 
