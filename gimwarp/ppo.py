@@ -42,6 +42,14 @@ WARMUP_MINIBATCHES = 3
 """Eager minibatches before the CUDA graph of the minibatch step is captured."""
 
 
+
+def _update_distribution(actor, observations: TensorDict) -> None:
+    """What rsl-rl's `actor(obs, stochastic_output=True)` does in PPO.update, less the sample it
+    draws and never reads: `torch.normal` checks std >= 0 on the host, a device read per minibatch
+    that a CUDA graph cannot capture (cudaErrorStreamCaptureUnsupported). Non-recurrent actors only
+    (the only ones the sync-free update takes)."""
+    actor.distribution.update(actor.mlp(actor.get_latent(observations)))
+
 def _clone_batch(batch):
     """A deep copy of a minibatch (the graph's fixed inputs)."""
     copy = object.__new__(type(batch))
@@ -247,12 +255,7 @@ class GIMPPO(PPO):
             enabled=self.use_mixed_precision,
             dtype=torch.bfloat16,
         ):
-            self.actor(
-                batch.observations,
-                masks=batch.masks,
-                hidden_state=batch.hidden_states[0],
-                stochastic_output=True,
-            )
+            _update_distribution(self.actor, batch.observations)
             log_prob = self.actor.get_output_log_prob(batch.actions)
             values = self.critic(batch.observations, masks=batch.masks, hidden_state=batch.hidden_states[1])
             entropy = self.actor.output_entropy

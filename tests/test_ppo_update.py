@@ -44,9 +44,11 @@ def _train(variant: str | None, device_lr: bool, iterations: int = 4, fused_refe
         if ppo.estimator is not None:
             ppo.estimator_optimizer = torch.optim.Adam(ppo.estimator.parameters(), lr=1e-3, fused=True)
     gen = torch.Generator().manual_seed(1)
-    torch.manual_seed(2)
     losses, lrs = [], []
     for it in range(iterations):
+        # Reseeded per iteration: rsl-rl's update draws (and drops) an action sample per minibatch,
+        # GIMPPO's does not, so the global stream after an update differs between the two loops.
+        torch.manual_seed(2 + it)
         for step in range(STEPS):
             ppo.act(obs.clone())
             obs = fake_obs(variant or "gimloco", seed=100 * it + step + 1)
@@ -250,3 +252,20 @@ def test_cuda_graph_is_off_on_the_cpu():
     critic = MLPModel(obs, {"critic": ["critic"]}, "critic", 1, hidden_dims=(64, 64))
     storage = RolloutStorage("rl", N, STEPS, obs, [NUM_ACTIONS], "cpu")
     assert not GIMPPO(actor, critic, storage, cuda_graph=True).cuda_graph
+
+
+
+@pytest.mark.parametrize("variant", ["gimloco", None])
+def test_sync_free_update_draws_no_action_sample(variant, monkeypatch):
+    """torch.normal checks std >= 0 on the host (a device read that stops CUDA graph capture); the
+    update needs the distribution, not a sample, so the sync-free loop must never call it."""
+    _, _, _, ppo = _train(variant, device_lr=True, iterations=1)  # storage still holds its rollout
+    before = [p.detach().clone() for p in ppo.actor.parameters()]
+
+    def no_normal(*args, **kwargs):
+        raise AssertionError("torch.normal inside the update")
+
+    monkeypatch.setattr(torch, "normal", no_normal)
+    losses = ppo.update()
+    assert all(torch.isfinite(torch.tensor(v)) for v in losses.values())
+    assert any(not torch.equal(a, p) for a, p in zip(before, ppo.actor.parameters(), strict=True))
