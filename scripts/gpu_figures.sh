@@ -13,6 +13,7 @@
 #           Table IV with GIMPPO's sync-free update, with rsl-rl's loop and with the update's
 #           minibatch step replayed as a CUDA graph, in one call
 #   part 8: part 7 without TF32 and the 16384-env GIM row, in about 6 minutes
+#   part 9: part 8's learning half after the sample fix (afcd921), for a call that trains after it
 #   part 7: part 6 in under 10 minutes, with the tiled GIM kernel (bench_gim times the
 #           thread-store one beside it) and TF32 matmuls on top of the graph replay
 set -u
@@ -83,4 +84,9 @@ if [ "$part" = 2 ] || [ "$part" = all ]; then
   run bench_res01 60 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 200 --no-startup --resolution 0.1 --json-out "$out/bench_res01.json"
   run bench_capacity 60 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 200 --no-startup --nconmax 12 --njmax 64 --json-out "$out/bench_capacity.json"
   run gpu_tests 150 python -m pytest -q -x -p no:cacheprovider gpu_tests
+fi
+if [ "$part" = 9 ]; then  # the graph replay once rsl-rl's unused action sample is gone, ~5 minutes cold
+  run gpu_tests9 90 python -m pytest -q -x -p no:cacheprovider gpu_tests/test_ppo_cuda.py
+  run bench_learning9 150 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco ppo --json-out "$out/bench_learning9.json"
+  run bench_learning9_graph 80 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco ppo --cuda-graph --json-out "$out/bench_learning9_graph.json"
 fi
