@@ -86,7 +86,8 @@ if [ "$part" = 2 ] || [ "$part" = all ]; then
   run gpu_tests 150 python -m pytest -q -x -p no:cacheprovider gpu_tests
 fi
 if [ "$part" = 9 ]; then  # the graph replay once rsl-rl's unused action sample is gone, ~5 minutes cold
-  run gpu_tests9 90 python -m pytest -q -x -p no:cacheprovider gpu_tests/test_ppo_cuda.py
+  run gpu_tests9 90 python -m pytest -q -p no:cacheprovider gpu_tests/test_ppo_cuda.py gpu_tests/test_capture_gim.py
   run bench_learning9 150 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco ppo --json-out "$out/bench_learning9.json"
   run bench_learning9_graph 80 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco ppo --cuda-graph --json-out "$out/bench_learning9_graph.json"
+  run bench_learning9_rslrl 60 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco --no-device-lr --json-out "$out/bench_learning9_rslrl.json"
 fi
