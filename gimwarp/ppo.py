@@ -42,13 +42,13 @@ WARMUP_MINIBATCHES = 3
 """Eager minibatches before the CUDA graph of the minibatch step is captured."""
 
 
-
 def _update_distribution(actor, observations: TensorDict) -> None:
     """What rsl-rl's `actor(obs, stochastic_output=True)` does in PPO.update, less the sample it
     draws and never reads: `torch.normal` checks std >= 0 on the host, a device read per minibatch
     that a CUDA graph cannot capture (cudaErrorStreamCaptureUnsupported). Non-recurrent actors only
     (the only ones the sync-free update takes)."""
     actor.distribution.update(actor.mlp(actor.get_latent(observations)))
+
 
 def _clone_batch(batch):
     """A deep copy of a minibatch (the graph's fixed inputs)."""

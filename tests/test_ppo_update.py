@@ -254,7 +254,6 @@ def test_cuda_graph_is_off_on_the_cpu():
     assert not GIMPPO(actor, critic, storage, cuda_graph=True).cuda_graph
 
 
-
 @pytest.mark.parametrize("variant", ["gimloco", None])
 def test_sync_free_update_draws_no_action_sample(variant, monkeypatch):
     """torch.normal checks std >= 0 on the host (a device read that stops CUDA graph capture); the
