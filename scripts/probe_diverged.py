@@ -34,6 +34,10 @@ class ProbeConfig:
     """Std of the Gaussian noise added to the policy's mean action."""
     seed: int = 0
     """Seed of the action noise."""
+    substeps_factor: int = 1
+    """Run K times the physics substeps at 1/K the MJCF's timestep (same 50 Hz policy step). The
+    env's own dt-derived values (episode length, reward dt) are then K times off: a probe of the
+    contact fault's rate against the physics step, not a training setting."""
 
 
 def _pct(x: np.ndarray) -> str:
@@ -58,9 +62,12 @@ def main(cfg: ProbeConfig) -> None:
             "terrain.max_init_level": cfg.max_init_level,
             "termination.diverged_speed": 1e9,
             "termination.diverged_lin_speed": 1e9,
+            "sim.decimation": tcfg.env.sim.decimation * cfg.substeps_factor,
         },
     )
     env = Go2Env(env_cfg, device="cpu")
+    if cfg.substeps_factor != 1:
+        env.m.opt.timestep.fill_(float(env.mjm.opt.timestep) / cfg.substeps_factor)
     d = env.d
     qvel = wp.to_torch(d.qvel)
     gen = torch.Generator().manual_seed(cfg.seed)
@@ -91,7 +98,8 @@ def main(cfg: ProbeConfig) -> None:
     over_j, over_l = over_j & tripped, over_l & tripped
     print(
         f"{cfg.num_envs} envs x {cfg.steps - 20} steps, levels 0-{cfg.max_init_level}, action noise "
-        f"{cfg.action_noise}; bounds {joint_bound:g} rad/s (joints) / {lin_bound:g} m/s (base)"
+        f"{cfg.action_noise}, physics step {env.m.opt.timestep.numpy()[0]:g} s; "
+        f"bounds {joint_bound:g} rad/s (joints) / {lin_bound:g} m/s (base)"
     )
     print(
         f"env steps that first pass a bound: {tripped.sum()} ({100 * tripped.mean():.3f} %): joints only "
