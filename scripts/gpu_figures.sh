@@ -13,7 +13,7 @@
 #           Table IV with GIMPPO's sync-free update, with rsl-rl's loop and with the update's
 #           minibatch step replayed as a CUDA graph, in one call
 #   part 8: part 7 without TF32 and the 16384-env GIM row, in about 6 minutes
-#   part 9: part 8's learning half after the sample fix (afcd921), for a call that trains after it
+#   part 9: part 8's learning half after the sample fix (afcd921), then bench_gim at 16384 / 65536
 #   part 7: part 6 in under 10 minutes, with the tiled GIM kernel (bench_gim times the
 #           thread-store one beside it) and TF32 matmuls on top of the graph replay
 set -u
@@ -90,4 +90,6 @@ if [ "$part" = 9 ]; then  # the graph replay once rsl-rl's unused action sample 
   run bench_learning9 150 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco ppo --json-out "$out/bench_learning9.json"
   run bench_learning9_graph 80 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco ppo --cuda-graph --json-out "$out/bench_learning9_graph.json"
   run bench_learning9_rslrl 60 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco --no-device-lr --json-out "$out/bench_learning9_rslrl.json"
+  # issue 4's rows part 8 lacked (16384; the kernel table its 90 s cut), last: it may run out of time
+  run bench_gim9 150 python -m kernels.bench_gim --device cuda --physics-mjcf assets/go2/go2.xml --num-envs 16384 65536
 fi
