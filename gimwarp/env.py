@@ -288,6 +288,7 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
                 self.num_levels,
                 self.step_count,
                 self.done,
+                self.diverged,
                 self.base_pos,
                 self.env_origin,
                 self.command,

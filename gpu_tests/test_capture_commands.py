@@ -40,6 +40,8 @@ def _make_state(n, rng_seed=0):
         "base_pos": wp.array(rng.uniform(-6, 6, (n, 3)).astype(f), dtype=wp.vec3),
         "env_origin": wp.zeros(n, dtype=wp.vec3),
         "level": wp.array(rng.integers(0, 10, n).astype(np.int32)),
+        "diverged": wp.array((rng.uniform(size=n) < 0.05).astype(np.int32)),
+        "given_s": wp.array(rng.uniform(1.0, 20.0, n).astype(np.float32)),
         "terrain_type": wp.array(rng.integers(0, 20, n).astype(np.int32)),
         "tiles": wp.array(rng.normal(size=(10, 20, 3)).astype(f), dtype=wp.vec3),
         "score_sum": wp.array(rng.uniform(18, 20, n).astype(f)),
@@ -57,8 +59,9 @@ def _step(s):
     )  # fmt: skip
     heading_command(0.5, 2.0, s["heading"], s["heading_target"], s["command"])
     update_terrain_levels(
-        3, 20.0, 8.0, 10, s["step"], s["reset"], s["base_pos"], s["env_origin"], s["command"], s["level"]
-    )
+        3, 20.0, 8.0, 10, s["step"], s["reset"], s["diverged"], s["base_pos"], s["env_origin"], s["command"],
+        s["given_s"], s["level"],
+    )  # fmt: skip
     update_env_origins(s["level"], s["terrain_type"], s["tiles"], s["env_origin"])
     masked_mean(1.0 / 20.0, s["score_sum"], s["reset"], s["accum"], s["tracking"])
     update_command_curriculum(0.2, 2.0, 0.8, 200, s["tracking"], s["iteration"], s["last"], s["lin_x_range"])

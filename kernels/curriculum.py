@@ -12,6 +12,10 @@ at a random episode step (the first episodes of a run or a resume, which spread 
 those were given only the rest of an episode, and asking them the full distance demoted every robot
 whose first episode happened to be short (a dip of half a level at each resume).
 
+An episode ended by a diverged state (kernels.state: NaN or exploded contacts, a simulator fault)
+moves no level: its end position is the fault's, not the robot's walk (an exploded base can land
+tiles away and be promoted; one stopped early would be demoted).
+
 The random level past the top keeps robots that solved the hardest row spread over all rows, so
 they do not forget the easy ones. Run update_terrain_levels on the done mask before the reset moves
 the base and before commands are resampled, then update_env_origins for the new tiles.
@@ -39,6 +43,7 @@ def _move_terrain_levels(
     num_levels: int,
     step: wp.array(dtype=int),
     done: wp.array(dtype=int),
+    diverged: wp.array(dtype=int),
     base_pos: wp.array(dtype=wp.vec3),
     env_origin: wp.array(dtype=wp.vec3),
     command: wp.array(dtype=wp.vec3),
@@ -59,6 +64,8 @@ def _move_terrain_levels(
     # faster command both count against the robot
     asked = wp.length(wp.vec2(c[0], c[1])) * episode_given_s[worldid] * 0.5
     episode_given_s[worldid] = episode_length_s  # the next episode starts at step 0
+    if diverged[worldid] != 0:
+        return
     level = terrain_level_out[worldid]
     if distance > 0.5 * tile_size:
         level += 1
@@ -77,6 +84,7 @@ def update_terrain_levels(
     num_levels: int,
     step: wp.array,
     done: wp.array,
+    diverged: wp.array,
     base_pos: wp.array,
     env_origin: wp.array,
     command: wp.array,
@@ -93,6 +101,8 @@ def update_terrain_levels(
       num_levels: number of terrain rows (10).
       step: (1,) int env-step counter; keys the random level past the top.
       done: (nworld,) int, nonzero where the episode ended this step; other envs are not written.
+      diverged: (nworld,) int, nonzero where the state diverged this step (kernels.state): those
+        episodes move no level.
       base_pos: (nworld,) vec3 world base position at the end of the episode (before the reset).
       env_origin: (nworld,) vec3 origin of the tile the episode started on.
       command: (nworld,) vec3 the env's last command; only |(vx, vy)| is used.
@@ -103,7 +113,18 @@ def update_terrain_levels(
     wp.launch(
         _move_terrain_levels,
         dim=done.shape[0],
-        inputs=[seed, episode_length_s, tile_size, num_levels, step, done, base_pos, env_origin, command],
+        inputs=[
+            seed,
+            episode_length_s,
+            tile_size,
+            num_levels,
+            step,
+            done,
+            diverged,
+            base_pos,
+            env_origin,
+            command,
+        ],
         outputs=[episode_given_s, terrain_level_out],
     )
 

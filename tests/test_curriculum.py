@@ -31,7 +31,17 @@ def _levels_reference(done, base_pos, origin, command, level, given_s=None):
 
 
 def _update_levels(
-    device, done, base_pos, origin, command, level, step=0, seed=11, given_s=None, given_out=None
+    device,
+    done,
+    base_pos,
+    origin,
+    command,
+    level,
+    step=0,
+    seed=11,
+    given_s=None,
+    given_out=None,
+    diverged=None,
 ):
     """The updated levels; given_out (a list) receives episode_given_s after the launch."""
     with wp.ScopedDevice(device):
@@ -45,6 +55,7 @@ def _update_levels(
             LEVELS,
             wp.array([step], dtype=int),
             wp.array(np.asarray(done, np.int32), dtype=int),
+            wp.array(np.zeros(len(level), np.int32) if diverged is None else np.asarray(diverged, np.int32)),
             wp.array(np.asarray(base_pos, F), dtype=wp.vec3),
             wp.array(np.asarray(origin, F), dtype=wp.vec3),
             wp.array(np.asarray(command, F), dtype=wp.vec3),
@@ -103,6 +114,20 @@ def test_an_episode_that_began_part_way_is_asked_for_its_own_time(device):
         )
         assert got.tolist() == levels
         assert given_out[0].tolist() == given_after
+
+
+def test_a_diverged_episode_moves_no_level(device):
+    # three finished episodes at 6 m (up) and three at 0 m under 1 m/s (down); the diverged ones stay
+    origin = np.zeros((6, 3), F)
+    base_pos = np.array([[6.0, 0.0, 0.0]] * 3 + [[0.0, 0.0, 0.0]] * 3, F)
+    command = np.array([[1.0, 0.0, 0.0]] * 6, F)
+    diverged = np.array([1, 0, 1, 0, 1, 0])
+    given_out = []
+    got = _update_levels(
+        device, np.ones(6), base_pos, origin, command, np.full(6, 3), diverged=diverged, given_out=given_out
+    )
+    assert got.tolist() == [3, 4, 3, 2, 3, 2]
+    assert given_out[0].tolist() == [EPISODE_S] * 6  # the next episodes are whole either way
 
 
 def test_terrain_levels_match_numpy(device):
