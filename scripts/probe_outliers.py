@@ -20,27 +20,16 @@ import numpy as np
 import torch
 import tyro
 import warp as wp
+from policy_probe import WARMUP_STEPS, PolicyProbeConfig, explore, load_probe, probe_env
 
 
 @dataclasses.dataclass
-class ProbeConfig:
-    checkpoint: str
-    """A training checkpoint (model_N.pt)."""
-    num_envs: int = 256
-    """Envs on the CPU."""
-    steps: int = 200
-    """Policy steps."""
-    max_init_level: int = 9
-    """Start levels drawn from 0..this."""
-    action_noise: float = 0.5
-    """Std of the Gaussian noise added to the policy's mean action."""
+class ProbeConfig(PolicyProbeConfig):
     outlier: float = 10.0
     """|velocity target| (scaled, m/s x 2) above which an env step counts as exploded."""
     overrides: tuple[str, ...] = ()
     """EnvConfig fields to change, KEY=VALUE with dotted paths under env (e.g.
     env.termination.diverged_speed=100)."""
-    seed: int = 0
-    """Seed of the action noise."""
 
 
 def _pct(x: np.ndarray) -> str:
@@ -49,15 +38,8 @@ def _pct(x: np.ndarray) -> str:
 
 def main(cfg: ProbeConfig) -> None:
     wp.config.quiet = True
-    from gimwarp.config import replace
-    from gimwarp.config_io import apply_overrides
-    from gimwarp.env import Go2Env
-    from gimwarp.export import load_actor
-
-    actor, tcfg, _ = load_actor(cfg.checkpoint)
-    tcfg = apply_overrides(tcfg, cfg.overrides)
-    env_cfg = replace(tcfg.env, num_envs=cfg.num_envs, **{"terrain.max_init_level": cfg.max_init_level})
-    env = Go2Env(env_cfg, device="cpu")
+    actor, tcfg = load_probe(cfg, cfg.overrides)
+    env = probe_env(cfg, tcfg)
     env.log_interval = 10**9  # keep the robustness counters for the read below
     qvel = wp.to_torch(env.d.qvel)
     gen = torch.Generator().manual_seed(cfg.seed)
@@ -66,11 +48,10 @@ def main(cfg: ProbeConfig) -> None:
     with torch.inference_mode():
         for t in range(cfg.steps):
             v_hat, _ = actor.estimate(obs)
-            action = actor(obs) + cfg.action_noise * torch.randn((cfg.num_envs, 12), generator=gen)
-            obs, _, _, _ = env.step(action)
+            obs, _, _, _ = env.step(explore(actor, obs, cfg, gen))
             diverged += int(env.counters.numpy()[0])
             env.counters.zero_()
-            if t < 20:
+            if t < WARMUP_STEPS:
                 continue
             est.append(v_hat.clone())
             target.append(obs["estimator_target"][:, -3:].clone())
@@ -82,8 +63,8 @@ def main(cfg: ProbeConfig) -> None:
     err = ((est - target) ** 2).mean(axis=1)
     out = np.abs(target).max(axis=1) > cfg.outlier
     print(
-        f"{cfg.num_envs} envs x {cfg.steps - 20} steps, levels 0-{cfg.max_init_level}, action noise "
-        f"{cfg.action_noise}, bounds {env.cfg.termination.diverged_speed:g} rad/s / "
+        f"{cfg.num_envs} envs x {cfg.steps - WARMUP_STEPS} steps, levels 0-{cfg.max_init_level}, "
+        f"action noise {cfg.action_noise}, bounds {env.cfg.termination.diverged_speed:g} rad/s / "
         f"{env.cfg.termination.diverged_lin_speed:g} m/s: diverged resets {diverged}"
     )
     print(
