@@ -10,6 +10,7 @@ continuous base force are applied per env on its own episode clock.
 import warp as wp
 
 from kernels.random import STREAM_FORCE, STREAM_PUSH, STREAM_RESET_GAINS, STREAM_STARTUP, env_rng, scale_unit
+from kernels.state import base_quat
 
 
 @wp.struct
@@ -122,8 +123,7 @@ def _apply_disturbances(
         # The force is held in the base frame (HIMloco's LOCAL_SPACE), so the critic reads it in
         # the frame of its other inputs. xfrc_applied is (force; torque) in the world frame at the
         # body's centre of mass: rotated by the base's current orientation every policy step.
-        q = wp.quat(qpos[worldid, 4], qpos[worldid, 5], qpos[worldid, 6], qpos[worldid, 3])
-        f = wp.quat_rotate(q, force_out[worldid])
+        f = wp.quat_rotate(base_quat(qpos, worldid), force_out[worldid])
         xfrc_applied_out[worldid, base_body] = wp.spatial_vector(f, wp.vec3(0.0))
 
 
