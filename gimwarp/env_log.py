@@ -72,6 +72,7 @@ class EnvLogMixin:
         state = dict(state)
         if "episode_given_s" not in state:  # checkpoints from before it existed: full episodes
             state["episode_given_s"] = np.full(self.num_envs, self.cfg.episode_length_s, np.float32)
+        state.setdefault("hfield_faults", np.zeros(1, np.int32))  # before the heightfield guard
         missing = set(arrays) - set(state)
         if missing:
             raise ValueError(f"env state is missing {sorted(missing)} (saved by another version or config?)")
@@ -162,6 +163,7 @@ class EnvLogMixin:
             log["Robustness/diverged_resets"] = counters[0].clone()
             log["Robustness/overflow_resets"] = counters[1].clone()
             log["Robustness/contact_buffer_full"] = counters[2].clone()
+            log["Robustness/hfield_contacts_rebuilt"] = wp.to_torch(self.hfield_faults)[0].to(torch.float32)
             # Peak use of MuJoCo Warp's capacities over the interval (after each step's last
             # substep), beside sim.njmax rows per world and sim.nconmax contacts per env (pooled).
             peak = wp.to_torch(self.capacity_peak).to(torch.float32)
@@ -181,4 +183,5 @@ class EnvLogMixin:
         self.log_sums.zero_()
         self.log_counts.zero_()
         self.counters.zero_()
+        self.hfield_faults.zero_()
         self.capacity_peak.zero_()

@@ -7,13 +7,14 @@ contact flags, and every Warp buffer the step's kernels read and write, with the
 
 from __future__ import annotations
 
+import mujoco
 import mujoco_warp as mjw
 import numpy as np
 import warp as wp
 from tensordict import TensorDict
 
 from assets import go2
-from kernels import observations, randomisation, resets, rewards, state
+from kernels import hfield_contacts, observations, randomisation, resets, rewards, state
 from kernels.gim import GIMObserver
 
 
@@ -62,6 +63,49 @@ class EnvSetupMixin:
         for k, g in enumerate(go2.LEG_COLLISION_GEOMS):
             role[mjm.geom(g).id] = int(state.GEOM_ROLE_LEG) + k
         self.geom_role = wp.array(role, dtype=int)
+        if cfg.sim.guard_hfield_contacts:
+            self._install_hfield_guard()
+
+    def _install_hfield_guard(self):
+        """MuJoCo Warp's contactfilter callback (end of collision, before the constraints) rebuilds
+        the faulty foot-terrain contacts: kernels/hfield_contacts.py."""
+        mjm, terrain = self.mjm, self.scene.terrain_geom
+        radius = np.zeros(mjm.ngeom, dtype=np.float32)
+        for name in go2.FOOT_GEOMS:
+            g = mjm.geom(name).id
+            if mjm.geom_type[g] != mujoco.mjtGeom.mjGEOM_SPHERE:
+                raise ValueError(f"sim.guard_hfield_contacts: foot geom {name!r} is not a sphere")
+            radius[g] = mjm.geom_size[g, 0]
+        for g in [terrain, *np.flatnonzero(radius)]:
+            if mjm.geom_margin[g] != 0.0 or mjm.geom_gap[g] != 0.0:
+                raise ValueError(
+                    f"sim.guard_hfield_contacts needs geom_margin and geom_gap 0 on geom {mjm.geom(g).name!r}"
+                    f" (has {mjm.geom_margin[g]}, {mjm.geom_gap[g]}); set sim.guard_hfield_contacts=False"
+                )
+        if not np.allclose(mjm.geom_quat[terrain], [1.0, 0.0, 0.0, 0.0]):
+            raise ValueError("sim.guard_hfield_contacts needs an unrotated terrain geom")
+        sphere_radius = wp.array(radius)
+
+        def guard(m, d):
+            c = d.contact
+            hfield_contacts.correct_hfield_contacts(
+                self.hfield,
+                terrain,
+                sphere_radius,
+                hfield_contacts.TOLERANCE,
+                d.geom_xpos,
+                d.nacon,
+                c.geom,
+                c.worldid,
+                c.geomcollisionid,
+                c.dist,
+                c.pos,
+                c.frame,
+                c.type,
+                self.hfield_faults,
+            )
+
+        self.m.callback.contactfilter = guard
 
     def _allocate_buffers(self):
         cfg, n, nj = self.cfg, self.num_envs, 12
@@ -116,6 +160,8 @@ class EnvSetupMixin:
         self.time_out = z(n, dtype=int)
         self.terminated = z(n, dtype=int)
         self.counters = z(3, dtype=int)
+        self.hfield_faults = z(1, dtype=int)
+        """Faulty foot-terrain contacts rebuilt or switched off since the last log (the guard's count)."""
         self.capacity_peak = z(2, dtype=int)
         # curriculum
         sc = self.scene

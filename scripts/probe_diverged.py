@@ -31,6 +31,9 @@ class ProbeConfig(PolicyProbeConfig):
     """Run K times the physics substeps at 1/K the MJCF's timestep (same 50 Hz policy step). The
     env's own dt-derived values (episode length, reward dt) are then K times off: a probe of the
     contact fault's rate against the physics step, not a training setting."""
+    guard_hfield_contacts: bool = True
+    """The env's heightfield contact guard (sim.guard_hfield_contacts); off: MuJoCo Warp's contacts
+    as they come."""
 
 
 def _pct(x: np.ndarray) -> str:
@@ -51,6 +54,7 @@ def main(cfg: ProbeConfig) -> None:
             "termination.diverged_speed": 1e9,
             "termination.diverged_lin_speed": 1e9,
             "sim.decimation": tcfg.env.sim.decimation * cfg.substeps_factor,
+            "sim.guard_hfield_contacts": cfg.guard_hfield_contacts,
         },
     )
     if cfg.substeps_factor != 1:
@@ -60,18 +64,25 @@ def main(cfg: ProbeConfig) -> None:
     gen = torch.Generator().manual_seed(cfg.seed)
     obs = env.get_observations()
     joint, lin, depth = [], [], []
+    deep_geoms: dict[int, int] = {}
     with torch.inference_mode():
         for t in range(cfg.steps):
             obs, _, _, _ = env.step(explore(actor, obs, cfg, gen))
             if t < WARMUP_STEPS:
                 continue
-            # contacts of the step's last substep (before any reset of this step)
+            # contacts of the step's last substep (before any reset of this step) that the
+            # constraint solver saw (the guard switches faulty ones off)
             n = int(d.nacon.numpy()[0])
-            dist = d.contact.dist.numpy()[:n]
-            world = d.contact.worldid.numpy()[:n]
+            active = (d.contact.type.numpy()[:n] & 1) > 0
+            dist = d.contact.dist.numpy()[:n][active]
+            world = d.contact.worldid.numpy()[:n][active]
+            pair = d.contact.geom.numpy()[:n][active]
+            robot_geom = np.where(pair[:, 0] == env.scene.terrain_geom, pair[:, 1], pair[:, 0])
             deepest = np.full(cfg.num_envs, np.inf)
             np.minimum.at(deepest, world, dist)
             depth.append(deepest)
+            for g in robot_geom[dist < -0.05]:
+                deep_geoms[g] = deep_geoms.get(g, 0) + 1
             joint.append(qvel[:, 6:].abs().amax(dim=1).numpy().copy())
             lin.append(qvel[:, :3].norm(dim=1).numpy().copy())
     # (steps, envs) arrays, flattened step-major below
@@ -85,7 +96,12 @@ def main(cfg: ProbeConfig) -> None:
     print(
         f"{cfg.num_envs} envs x {cfg.steps - WARMUP_STEPS} steps, levels 0-{cfg.max_init_level}, "
         f"action noise {cfg.action_noise}, physics step {env.m.opt.timestep.numpy()[0]:g} s; "
-        f"bounds {joint_bound:g} rad/s (joints) / {lin_bound:g} m/s (base)"
+        f"bounds {joint_bound:g} rad/s (joints) / {lin_bound:g} m/s (base); heightfield guard "
+        + (
+            f"on, {int(env.hfield_faults.numpy()[0])} contacts rebuilt"
+            if cfg.guard_hfield_contacts
+            else "off"
+        )
     )
     print(
         f"env steps that first pass a bound: {tripped.sum()} ({100 * tripped.mean():.3f} %): joints only "
@@ -99,6 +115,11 @@ def main(cfg: ProbeConfig) -> None:
         f"contacts deeper than 0.05 m: {(deep & tripped).sum()} of {tripped.sum()} first-past-a-bound steps, "
         f"{(deep & ~tripped).sum()} other steps, of which {(deep & ~past).sum()} "
         "within both bounds"
+    )
+    names = {g: env.mjm.geom(g).name or f"geom {g}" for g in deep_geoms}
+    print(
+        "contacts deeper than 0.05 m (all substeps' last, all steps) by robot geom: "
+        + (", ".join(f"{names[g]} {k}" for g, k in sorted(deep_geoms.items())) or "none")
     )
     if tripped.any():
         order = np.argsort(depth[tripped])

@@ -326,3 +326,45 @@ def test_gim_dt_reaches_the_observer_and_the_export(device):
     info = deployment_info(cfg, rsl_rl_config(cfg))
     assert info["gim"]["dt"] == 0.5
     np.testing.assert_allclose(np.array(info["gim"]["W"]), expected, rtol=1e-12)
+
+
+def _feet_into_the_ground(env: Go2Env, depth: float) -> None:
+    """Lower every base until its lowest foot sphere is `depth` inside the terrain, at rest."""
+    import mujoco
+
+    from assets import go2
+
+    m, grid = env.mjm, env.scene.grid
+    feet = [m.geom(name).id for name in go2.FOOT_GEOMS]
+    radius = float(m.geom_size[feet[0], 0])
+    qpos, data = env.d.qpos.numpy().astype(np.float64), mujoco.MjData(m)
+    for e in range(env.num_envs):
+        data.qpos[:] = qpos[e]
+        mujoco.mj_kinematics(m, data)
+        p = data.geom_xpos[feet]
+        qpos[e, 2] -= (p[:, 2] - radius - grid.height_at(p[:, 0], p[:, 1])).min() + depth
+    env.d.qpos.assign(qpos.astype(np.float32))
+    env.d.qvel.zero_()
+
+
+def test_heightfield_guard_runs_in_the_step_and_is_logged(device):
+    """Feet 4 cm into sloped and rough ground: MuJoCo Warp's collision returns contacts deeper than
+    any prism allows (tests/test_hfield_contacts.py has the geometry); the env's guard rebuilds
+    them inside the physics step, counts them and logs the count per interval."""
+    n = 8
+    env = Go2Env(small_cfg(n, **{"init.random_episode_start": False}), device=device)
+    state = env.curriculum_state_dict()
+    state["terrain_level"] = np.ones(n, np.int32)
+    env.load_curriculum_state_dict(state)
+    _feet_into_the_ground(env, 0.04)
+    env.step(torch.zeros((n, 12), device=env.device))
+    rebuilt = int(env.hfield_faults.numpy()[0])
+    assert rebuilt > 0
+    assert env.episode_log()["Robustness/hfield_contacts_rebuilt"].item() == rebuilt
+    assert env.episode_log()["Robustness/hfield_contacts_rebuilt"].item() == 0  # per interval
+
+    off = Go2Env(small_cfg(2, **{"sim.guard_hfield_contacts": False}), device=device)
+    assert off.m.callback.contactfilter is None
+    off.mjm.geom_margin[off.mjm.geom("FL_foot").id] = 0.01
+    with pytest.raises(ValueError, match="geom_margin"):
+        off._install_hfield_guard()
