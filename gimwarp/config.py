@@ -32,11 +32,12 @@ class SimConfig:
     the collision penalty). Off is faster, but a folded leg then sinks through the ground: 64 randomised
     robots under zero actions on flat ground fell 57 times in 2 s instead of 16 (CPU)."""
     guard_hfield_contacts: bool = True
-    """Rebuild the foot-terrain contacts that MuJoCo Warp's heightfield collision returns deeper than
-    any of the terrain's prisms allows (metres, for a foot whose centre is near or under the
-    surface: scripts/repro_mjw_hfield_depth.py) as C MuJoCo's contact for the deepest prism
-    (kernels/hfield_contacts.py, a contactfilter callback inside every physics step). Counted in
-    Robustness/hfield_contacts_rebuilt. Off: such a contact fires the foot out and the env diverges."""
+    """Rebuild the foot and leg contacts with the terrain that MuJoCo Warp's heightfield collision
+    returns deeper than any of the terrain's prisms allows (metres, for a foot whose centre is near
+    or under the surface: scripts/repro_mjw_hfield_depth.py) as C MuJoCo's contact for the deepest
+    prism (kernels/hfield_contacts.py, a contactfilter callback inside every physics step). Counted
+    in Robustness/hfield_contacts_rebuilt. Off: such a contact fires the foot out of the ground and
+    the env diverges."""
     compile_workers: int | None = None
     """Threads that compile the Warp modules of the first reset and step in parallel when the env
     is built (gimwarp.precompile); 1: Warp's own one-at-a-time compile at each module's first

@@ -68,15 +68,18 @@ class EnvSetupMixin:
 
     def _install_hfield_guard(self):
         """MuJoCo Warp's contactfilter callback (end of collision, before the constraints) rebuilds
-        the faulty foot-terrain contacts: kernels/hfield_contacts.py."""
+        the faulty foot and leg contacts with the terrain: kernels/hfield_contacts.py."""
         mjm, terrain = self.mjm, self.scene.terrain_geom
-        radius = np.zeros(mjm.ngeom, dtype=np.float32)
-        for name in go2.FOOT_GEOMS:
+        size = np.zeros((mjm.ngeom, 2), dtype=np.float32)
+        sphere, capsule = int(mujoco.mjtGeom.mjGEOM_SPHERE), int(mujoco.mjtGeom.mjGEOM_CAPSULE)
+        for name in (*go2.FOOT_GEOMS, *go2.LEG_COLLISION_GEOMS):
             g = mjm.geom(name).id
-            if mjm.geom_type[g] != mujoco.mjtGeom.mjGEOM_SPHERE:
-                raise ValueError(f"sim.guard_hfield_contacts: foot geom {name!r} is not a sphere")
-            radius[g] = mjm.geom_size[g, 0]
-        for g in [terrain, *np.flatnonzero(radius)]:
+            if mjm.geom_type[g] not in (sphere, capsule):
+                raise ValueError(
+                    f"sim.guard_hfield_contacts: geom {name!r} is neither a sphere nor a capsule"
+                )
+            size[g] = mjm.geom_size[g, 0], mjm.geom_size[g, 1] if mjm.geom_type[g] == capsule else 0.0
+        for g in [terrain, *np.flatnonzero(size[:, 0])]:
             if mjm.geom_margin[g] != 0.0 or mjm.geom_gap[g] != 0.0:
                 raise ValueError(
                     f"sim.guard_hfield_contacts needs geom_margin and geom_gap 0 on geom {mjm.geom(g).name!r}"
@@ -84,16 +87,17 @@ class EnvSetupMixin:
                 )
         if not np.allclose(mjm.geom_quat[terrain], [1.0, 0.0, 0.0, 0.0]):
             raise ValueError("sim.guard_hfield_contacts needs an unrotated terrain geom")
-        sphere_radius = wp.array(radius)
+        guard_size = wp.array(size, dtype=wp.vec2)
 
         def guard(m, d):
             c = d.contact
             hfield_contacts.correct_hfield_contacts(
                 self.hfield,
                 terrain,
-                sphere_radius,
+                guard_size,
                 hfield_contacts.TOLERANCE,
                 d.geom_xpos,
+                d.geom_xmat,
                 d.nacon,
                 c.geom,
                 c.worldid,

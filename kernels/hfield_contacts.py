@@ -1,32 +1,32 @@
-"""A guard on MuJoCo Warp's sphere-heightfield contacts: the ones no geometry allows are rebuilt.
+"""A guard on MuJoCo Warp's heightfield contacts: those deeper than the geometry allows are rebuilt.
 
-MuJoCo Warp (4.0.0) collides a geom with a heightfield prism by prism (each cell triangle extruded
-down to the field's base) with GJK/EPA, and for a sphere whose centre is near or under the surface
-it can return a contact metres deep (scripts/repro_mjw_hfield_depth.py; NOTES.md "spawn"). The
-constraint solver then fires the foot out of the ground and the env diverges.
+MuJoCo, C and Warp alike, collides a geom with a heightfield prism by prism: each triangle of a
+cell (two per cell, as kernels.heightfield reads them) extruded down to the field's base, a convex
+prism, and one contact per touching prism at its penetration depth. MuJoCo Warp 4.0.0's GJK/EPA
+often returns depths far past the true ones for a sphere or capsule near or under the surface:
+0.1-0.2 m where C MuJoCo has 2.5 cm (scripts/repro_mjw_hfield_depth.py), metres on the terrain
+grid (NOTES.md "spawn"). The constraint solver then fires the foot out of the ground and the env
+diverges.
 
-No prism can be that deep. Lifting the sphere by r + z_top - z_centre, with z_top the highest
-heightfield sample under its footprint (the cells its xy disc touches, the same cells MuJoCo Warp
-collides it with), puts it above every prism it touches; so the penetration depth against any of
-them, the minimum translation that separates the two, is at most that lift. A contact deeper than
-the lift (plus `tolerance`) is a fault, and since MuJoCo Warp writes the pair's deepest contact as
-its contact 0 (geomcollisionid 0), a fault in any contact of a pair is a fault in contact 0. So:
+The guard computes, for every contact of a guarded geom (a sphere, or a capsule) with the field,
+the exact contact C MuJoCo computes for the deepest prism under the geom's xy extent
+(`deepest_prism_contact`: sphere or capsule axis against a convex prism, tested against C MuJoCo
+to 5e-6 m in tests/test_hfield_contacts.py). A contact deeper than that by more than TOLERANCE is
+a fault. MuJoCo Warp writes a pair's deepest contact as its contact 0 (geomcollisionid 0), so a
+fault anywhere in a pair is a fault in its contact 0 too, and:
 
-- contact 0 of a faulty pair is replaced by the sphere's exact contact against the heightfield's
-  surface (the two triangles per cell of kernels.heightfield): the nearest surface point q to the
-  centre c; depth r - |c - q| with the centre above the surface, r + |c - q| below it; the normal
-  along c - q (or q - c below), from the heightfield to the sphere as MuJoCo's frames point; the
-  point midway between the two surfaces. A centre above the surface sees the same depth as C
-  MuJoCo's deepest prism contact (the union of the prisms is the region under the surface, and
-  its nearest boundary point is on a top triangle), which tests/test_hfield_contacts.py checks;
-- the pair's other faulty contacts are switched off (their ContactType.CONSTRAINT bit cleared), so
-  one rebuilt contact stands for them instead of copies of it;
+- contact 0 of a faulty pair becomes the deepest prism contact: its depth, its normal (from the
+  field to the geom, as MuJoCo's frames point from geom[0] to geom[1]) and the point midway
+  between the two surfaces;
+- the pair's other faulty contacts are switched off (their ContactType.CONSTRAINT bit cleared),
+  so one rebuilt contact stands for them instead of copies of it;
 - every other contact is left bit for bit as MuJoCo Warp wrote it.
 
 It runs as MuJoCo Warp's `contactfilter` callback (end of collision, before the constraints are
-built), so it is part of every mujoco_warp.step and of the env's CUDA graph. Only spheres are
-guarded (the Go2's feet); capsule contacts are passed through unchanged. The field must be
-unrotated (the project's terrain geom always is) and the guarded geoms need zero margin and gap.
+built), so it is part of every mujoco_warp.step and of the env's CUDA graph. The field must be
+unrotated (the project's terrain geom always is), and the guarded geoms need zero margin and gap
+(MuJoCo raises the prisms by the margin; the exact depths here assume none). Boxes (the Go2's
+base) are passed through unchanged.
 """
 
 import warp as wp
@@ -115,22 +115,63 @@ def _side_normal(p: wp.vec3, q: wp.vec3, inner: wp.vec3) -> wp.vec3:
     return wp.vec3(m[0], m[1], 0.0)
 
 
+@wp.struct
+class PrismContact:
+    """A geom's contact with one prism: depth (negative: apart by that much), unit normal from
+    the prism to the geom, and the point of the geom's core (sphere centre, capsule axis) it is at."""
+
+    normal: wp.vec3
+    depth: float
+    point: wp.vec3
+
+
 @wp.func
-def _sphere_prism(c: wp.vec3, radius: float, a: wp.vec3, b: wp.vec3, e: wp.vec3, zb: float) -> wp.vec4:
-    """Penetration depth of a sphere into one prism (triangle abe extruded down to z = zb) and the
-    unit direction that separates them, from the prism to the sphere, as (nx, ny, nz, depth).
+def _contact(normal: wp.vec3, depth: float, point: wp.vec3) -> PrismContact:
+    out = PrismContact()
+    out.normal = normal
+    out.depth = depth
+    out.point = point
+    return out
+
+
+@wp.func
+def _closest_on_prism(c: wp.vec3, a: wp.vec3, b: wp.vec3, e: wp.vec3, zb: float) -> wp.vec3:
+    """Point of the prism (triangle abe extruded down to z = zb) nearest to c, for c outside it:
+    the nearest over its top, bottom and three sides (two triangles each)."""
+    ab = _down(a, zb)
+    bb = _down(b, zb)
+    eb = _down(e, zb)
+    q = _closest_on_triangle(c, a, b, e)
+    q = _closer(c, ab, bb, eb, q)
+    q = _closer(c, a, b, bb, q)
+    q = _closer(c, a, bb, ab, q)
+    q = _closer(c, b, e, eb, q)
+    q = _closer(c, b, eb, bb, q)
+    q = _closer(c, e, a, ab, q)
+    q = _closer(c, e, ab, eb, q)
+    return q
+
+
+@wp.func
+def _top_normal(a: wp.vec3, b: wp.vec3, e: wp.vec3) -> wp.vec3:
+    up = wp.cross(b - a, e - a)
+    if up[2] < 0.0:
+        up = -up
+    return wp.normalize(up)
+
+
+@wp.func
+def _sphere_prism(c: wp.vec3, radius: float, a: wp.vec3, b: wp.vec3, e: wp.vec3, zb: float) -> PrismContact:
+    """A sphere's contact with one prism (triangle abe extruded down to z = zb).
 
     The prism is convex: with the centre inside, the depth is radius + the distance to the nearest
     face plane, along that face's outward normal; outside, it is radius - the distance to the
-    prism's nearest point (negative: apart)."""
+    prism's nearest point."""
     inner = (a + b + e) / 3.0
     da = _side_distance(c, b, e, inner)
     db = _side_distance(c, e, a, inner)
     de = _side_distance(c, a, b, inner)
-    up = wp.cross(b - a, e - a)
-    if up[2] < 0.0:
-        up = -up
-    up = wp.normalize(up)
+    up = _top_normal(a, b, e)
     top = (wp.dot(up, a) - wp.dot(up, c)) / up[2] + c[2]  # the top plane's z above c's xy
     if da >= 0.0 and db >= 0.0 and de >= 0.0 and c[2] <= top and c[2] >= zb:
         dist = (top - c[2]) * up[2]
@@ -147,24 +188,209 @@ def _sphere_prism(c: wp.vec3, radius: float, a: wp.vec3, b: wp.vec3, e: wp.vec3,
         if c[2] - zb < dist:
             dist = c[2] - zb
             normal = wp.vec3(0.0, 0.0, -1.0)
-        return wp.vec4(normal[0], normal[1], normal[2], radius + dist)
-    # outside: the nearest point over the top, the bottom and the three sides (two triangles each)
-    ab = _down(a, zb)
-    bb = _down(b, zb)
-    eb = _down(e, zb)
-    q = _closest_on_triangle(c, a, b, e)
-    q = _closer(c, ab, bb, eb, q)
-    q = _closer(c, a, b, bb, q)
-    q = _closer(c, a, bb, ab, q)
-    q = _closer(c, b, e, eb, q)
-    q = _closer(c, b, eb, bb, q)
-    q = _closer(c, e, a, ab, q)
-    q = _closer(c, e, ab, eb, q)
+        return _contact(normal, radius + dist, c)
+    q = _closest_on_prism(c, a, b, e, zb)
     dist = wp.length(c - q)
     normal = up
     if dist > 1.0e-9:
         normal = (c - q) / dist
-    return wp.vec4(normal[0], normal[1], normal[2], radius - dist)
+    return _contact(normal, radius - dist, c)
+
+
+@wp.func
+def _closest_segment_params(p0: wp.vec3, p1: wp.vec3, q0: wp.vec3, q1: wp.vec3) -> wp.vec2:
+    """Parameters (s, t) in [0, 1] of the nearest points p0 + s (p1 - p0), q0 + t (q1 - q0) of two
+    segments."""
+    d1 = p1 - p0
+    d2 = q1 - q0
+    r = p0 - q0
+    a = wp.dot(d1, d1)
+    e = wp.dot(d2, d2)
+    f = wp.dot(d2, r)
+    s = float(0.0)
+    t = float(0.0)
+    if a <= 1.0e-12 and e <= 1.0e-12:
+        return wp.vec2(0.0, 0.0)
+    if a <= 1.0e-12:
+        return wp.vec2(0.0, wp.clamp(f / e, 0.0, 1.0))
+    c = wp.dot(d1, r)
+    if e <= 1.0e-12:
+        return wp.vec2(wp.clamp(-c / a, 0.0, 1.0), 0.0)
+    b = wp.dot(d1, d2)
+    denom = a * e - b * b
+    if denom > 1.0e-12:
+        s = wp.clamp((b * f - c * e) / denom, 0.0, 1.0)
+    t = (b * s + f) / e
+    if t < 0.0:
+        t = 0.0
+        s = wp.clamp(-c / a, 0.0, 1.0)
+    elif t > 1.0:
+        t = 1.0
+        s = wp.clamp((b - c) / a, 0.0, 1.0)
+    return wp.vec2(s, t)
+
+
+@wp.func
+def _nearer_edge(
+    p0: wp.vec3, p1: wp.vec3, q0: wp.vec3, q1: wp.vec3, best: PrismContact, radius: float
+) -> PrismContact:
+    """`best`, or the segment p0p1's contact with the prism edge q0q1 if that is nearer."""
+    st = _closest_segment_params(p0, p1, q0, q1)
+    on_axis = p0 + (p1 - p0) * st[0]
+    on_edge = q0 + (q1 - q0) * st[1]
+    dist = wp.length(on_axis - on_edge)
+    if radius - dist > best.depth and dist > 1.0e-9:
+        return _contact((on_axis - on_edge) / dist, radius - dist, on_axis)
+    return best
+
+
+@wp.func
+def _axis(k: int, u: wp.vec3, a: wp.vec3, b: wp.vec3, e: wp.vec3, inner: wp.vec3) -> wp.vec3:
+    """Candidate separating axis k (0..11, not normalised; zero when degenerate) of a segment with
+    direction u and a prism: its 5 face normals, then u x each distinct edge direction."""
+    if k == 0:
+        return _top_normal(a, b, e)
+    if k == 1:
+        return wp.vec3(0.0, 0.0, -1.0)
+    if k == 2:
+        return _side_normal(b, e, inner)
+    if k == 3:
+        return _side_normal(e, a, inner)
+    if k == 4:
+        return _side_normal(a, b, inner)
+    if k == 5:
+        return wp.cross(u, b - a)
+    if k == 6:
+        return wp.cross(u, e - b)
+    if k == 7:
+        return wp.cross(u, a - e)
+    if k == 8:
+        return wp.cross(u, wp.vec3(b[0] - a[0], b[1] - a[1], 0.0))
+    if k == 9:
+        return wp.cross(u, wp.vec3(e[0] - b[0], e[1] - b[1], 0.0))
+    if k == 10:
+        return wp.cross(u, wp.vec3(a[0] - e[0], a[1] - e[1], 0.0))
+    return wp.cross(u, wp.vec3(0.0, 0.0, 1.0))
+
+
+@wp.func
+def _edge_start(k: int, a: wp.vec3, b: wp.vec3, e: wp.vec3, ab: wp.vec3, bb: wp.vec3, eb: wp.vec3) -> wp.vec3:
+    """First end of the prism edge behind edge axis k (5..11 of _axis; 11: the vertical edge at a,
+    one of three parallel ones, from which the caller picks)."""
+    if k == 5 or k == 11:
+        return a
+    if k == 6:
+        return b
+    if k == 7:
+        return e
+    if k == 8:
+        return ab
+    if k == 9:
+        return bb
+    return eb
+
+
+@wp.func
+def _edge_end(k: int, a: wp.vec3, b: wp.vec3, e: wp.vec3, ab: wp.vec3, bb: wp.vec3, eb: wp.vec3) -> wp.vec3:
+    if k == 5:
+        return b
+    if k == 6:
+        return e
+    if k == 7:
+        return a
+    if k == 8:
+        return bb
+    if k == 9:
+        return eb
+    if k == 10:
+        return ab
+    return ab  # k == 11: a down to ab
+
+
+@wp.func
+def _capsule_prism(
+    p0: wp.vec3, p1: wp.vec3, radius: float, a: wp.vec3, b: wp.vec3, e: wp.vec3, zb: float
+) -> PrismContact:
+    """A capsule's (axis p0p1) contact with one prism (triangle abe extruded down to z = zb).
+
+    Axis and prism overlapping: the depth is radius + the axis's penetration depth, the smallest
+    overlap over the separating axes of a segment and a convex polyhedron (the prism's face
+    normals and the segment direction crossed with each prism edge), along that axis. Apart: radius
+    - their distance, the nearest of the endpoints to the prism and of the axis to the 9 edges."""
+    inner = (a + b + e) / 3.0
+    ab = _down(a, zb)
+    bb = _down(b, zb)
+    eb = _down(e, zb)
+    u = p1 - p0
+    overlap = float(1.0e10)
+    normal = wp.vec3(0.0, 0.0, 1.0)
+    axis = int(0)
+    apart = bool(False)
+    for k in range(12):
+        n = _axis(k, u, a, b, e, inner)
+        size = wp.length(n)
+        if size < 1.0e-9:
+            continue
+        n = n / size
+        pmax = wp.max(wp.max(wp.dot(n, a), wp.dot(n, b)), wp.max(wp.dot(n, e), wp.dot(n, ab)))
+        pmax = wp.max(pmax, wp.max(wp.dot(n, bb), wp.dot(n, eb)))
+        pmin = wp.min(wp.min(wp.dot(n, a), wp.dot(n, b)), wp.min(wp.dot(n, e), wp.dot(n, ab)))
+        pmin = wp.min(pmin, wp.min(wp.dot(n, bb), wp.dot(n, eb)))
+        smin = wp.min(wp.dot(n, p0), wp.dot(n, p1))
+        smax = wp.max(wp.dot(n, p0), wp.dot(n, p1))
+        up = pmax - smin  # move the axis along +n by this to clear the prism
+        down = smax - pmin  # or along -n by this
+        if up < 0.0 or down < 0.0:
+            apart = True
+        if up < overlap:
+            overlap = up
+            normal = n
+            axis = k
+        if down < overlap:
+            overlap = down
+            normal = -n
+            axis = k
+    if not apart:
+        # the contact sits at the axis's deepest point: against a face, the end deeper along the
+        # normal (the middle when level with it); against an edge, the point nearest that edge
+        d0 = wp.dot(normal, p0)
+        d1 = wp.dot(normal, p1)
+        point = (p0 + p1) * 0.5
+        if d0 < d1 - 1.0e-6:
+            point = p0
+        elif d1 < d0 - 1.0e-6:
+            point = p1
+        if axis >= 5:
+            q0 = _edge_start(axis, a, b, e, ab, bb, eb)
+            q1 = _edge_end(axis, a, b, e, ab, bb, eb)
+            if axis == 11:  # of the three vertical edges, the prism's extreme along the normal
+                if wp.dot(normal, b) > wp.dot(normal, q0):
+                    q0 = b
+                    q1 = bb
+                if wp.dot(normal, e) > wp.dot(normal, q0):
+                    q0 = e
+                    q1 = eb
+            point = p0 + u * _closest_segment_params(p0, p1, q0, q1)[0]
+        return _contact(normal, radius + overlap, point)
+    best = _contact(wp.vec3(0.0, 0.0, 1.0), -1.0e10, p0)
+    for j in range(2):
+        c = p0
+        if j == 1:
+            c = p1
+        q = _closest_on_prism(c, a, b, e, zb)
+        dist = wp.length(c - q)
+        if radius - dist > best.depth and dist > 1.0e-9:
+            best = _contact((c - q) / dist, radius - dist, c)
+    best = _nearer_edge(p0, p1, a, b, best, radius)
+    best = _nearer_edge(p0, p1, b, e, best, radius)
+    best = _nearer_edge(p0, p1, e, a, best, radius)
+    best = _nearer_edge(p0, p1, ab, bb, best, radius)
+    best = _nearer_edge(p0, p1, bb, eb, best, radius)
+    best = _nearer_edge(p0, p1, eb, ab, best, radius)
+    best = _nearer_edge(p0, p1, a, ab, best, radius)
+    best = _nearer_edge(p0, p1, b, bb, best, radius)
+    best = _nearer_edge(p0, p1, e, eb, best, radius)
+    return best
 
 
 @wp.func
@@ -179,47 +405,58 @@ def _contact_frame(n: wp.vec3) -> wp.mat33:
 
 
 @wp.func
-def _cell_range(x: float, half: float, radius: float, step: float, nsample: int) -> wp.vec2i:
-    """First and last cell (of nsample - 1) that the interval x +- radius overlaps."""
-    lo = int(wp.floor((x - radius + half) / step))
-    hi = int(wp.floor((x + radius + half) / step))
-    return wp.vec2i(wp.clamp(lo, 0, nsample - 2), wp.clamp(hi, 0, nsample - 2))
+def _cell_range(lo: float, hi: float, half: float, step: float, nsample: int) -> wp.vec2i:
+    """First and last cell (of nsample - 1) that the interval [lo, hi] overlaps."""
+    first = int(wp.floor((lo + half) / step))
+    last = int(wp.floor((hi + half) / step))
+    return wp.vec2i(wp.clamp(first, 0, nsample - 2), wp.clamp(last, 0, nsample - 2))
 
 
 @wp.func
-def deepest_prism_contact(hfield: HeightField, centre: wp.vec3, radius: float) -> wp.vec4:
-    """C MuJoCo's deepest contact of a sphere (centre in the field's frame) against the field:
-    the deepest of its contacts with the prisms of the cells under the sphere's xy disc, as
-    (nx, ny, nz, depth), normal from the field to the sphere; depth <= 0: no contact."""
+def deepest_prism_contact(hfield: HeightField, p0: wp.vec3, p1: wp.vec3, radius: float) -> PrismContact:
+    """C MuJoCo's deepest contact of a capsule with axis p0p1 (a sphere: p0 == p1; in the field's
+    frame) against the field: the deepest of its contacts with the prisms of the cells under its
+    xy extent; depth <= 0: no contact."""
     dx = 2.0 * hfield.size[0] / float(hfield.ncol - 1)
     dy = 2.0 * hfield.size[1] / float(hfield.nrow - 1)
-    cols = _cell_range(centre[0], hfield.size[0], radius, dx, hfield.ncol)
-    rows = _cell_range(centre[1], hfield.size[1], radius, dy, hfield.nrow)
+    lo = wp.min(p0, p1) - wp.vec3(radius)
+    hi = wp.max(p0, p1) + wp.vec3(radius)
+    cols = _cell_range(lo[0], hi[0], hfield.size[0], dx, hfield.ncol)
+    rows = _cell_range(lo[1], hi[1], hfield.size[1], dy, hfield.nrow)
     zb = -hfield.size[3]
-    best = wp.vec4(0.0, 0.0, 1.0, -1.0e10)
+    sphere = wp.length_sq(p1 - p0) == 0.0
+    best = _contact(wp.vec3(0.0, 0.0, 1.0), -1.0e10, p0)
     for r in range(rows[0], rows[1] + 1):
         for c in range(cols[0], cols[1] + 1):
             p00 = _vertex(hfield, r, c, dx, dy)
             p10 = _vertex(hfield, r, c + 1, dx, dy)
             p01 = _vertex(hfield, r + 1, c, dx, dy)
             p11 = _vertex(hfield, r + 1, c + 1, dx, dy)
-            lower = _sphere_prism(centre, radius, p00, p10, p11, zb)  # (r,c)-(r,c+1)-(r+1,c+1)
-            if lower[3] > best[3]:
-                best = lower
-            upper = _sphere_prism(centre, radius, p00, p11, p01, zb)  # (r,c)-(r+1,c+1)-(r+1,c)
-            if upper[3] > best[3]:
-                best = upper
+            for t in range(2):
+                b = p10  # triangle (r,c)-(r,c+1)-(r+1,c+1)
+                e = p11
+                if t == 1:  # triangle (r,c)-(r+1,c+1)-(r+1,c)
+                    b = p11
+                    e = p01
+                contact = best
+                if sphere:
+                    contact = _sphere_prism(p0, radius, p00, b, e, zb)
+                else:
+                    contact = _capsule_prism(p0, p1, radius, p00, b, e, zb)
+                if contact.depth > best.depth:
+                    best = contact
     return best
 
 
 @wp.kernel
-def _correct_sphere_contacts(
+def _correct_contacts(
     # in
     hfield: HeightField,
     hfield_geom: int,
-    sphere_radius: wp.array(dtype=float),
+    guard_size: wp.array(dtype=wp.vec2),
     tolerance: float,
     geom_xpos: wp.array2d(dtype=wp.vec3),
+    geom_xmat: wp.array2d(dtype=wp.mat33),
     nacon: wp.array(dtype=int),
     contact_geom: wp.array(dtype=wp.vec2i),
     contact_worldid: wp.array(dtype=int),
@@ -238,29 +475,32 @@ def _correct_sphere_contacts(
     if not (contact_type[conid] & _CONSTRAINT):
         return
     g = contact_geom[conid]
-    sphere = int(-1)
+    other = int(-1)
     if g[0] == hfield_geom:
-        sphere = g[1]
+        other = g[1]
     elif g[1] == hfield_geom:
-        sphere = g[0]
-    if sphere < 0:
+        other = g[0]
+    if other < 0:
         return
-    radius = sphere_radius[sphere]
+    size = guard_size[other]
+    radius = size[0]
     if radius <= 0.0:
         return
     worldid = contact_worldid[conid]
-    centre = geom_xpos[worldid, sphere] - hfield.pos  # the field's frame: unrotated, at its centre
-    deepest = deepest_prism_contact(hfield, centre, radius)
-    depth = deepest[3]
+    centre = geom_xpos[worldid, other] - hfield.pos  # the field's frame: unrotated, at its centre
+    rot = geom_xmat[worldid, other]
+    half = wp.vec3(rot[0, 2], rot[1, 2], rot[2, 2]) * size[1]
+    deepest = deepest_prism_contact(hfield, centre - half, centre + half, radius)
+    depth = deepest.depth
     if -contact_dist[conid] <= depth + tolerance:
         return
     wp.atomic_add(corrected_out, 0, 1)
     if contact_geomcollisionid[conid] != 0 or depth <= 0.0:
         contact_type[conid] = contact_type[conid] & ~_CONSTRAINT
         return
-    normal = wp.vec3(deepest[0], deepest[1], deepest[2])
+    normal = deepest.normal
     contact_dist[conid] = -depth
-    contact_pos[conid] = geom_xpos[worldid, sphere] - normal * (radius - 0.5 * depth)
+    contact_pos[conid] = deepest.point + hfield.pos - normal * (radius - 0.5 * depth)
     if g[0] != hfield_geom:  # frames point from geom[0] to geom[1]
         normal = -normal
     contact_frame[conid] = _contact_frame(normal)
@@ -269,9 +509,10 @@ def _correct_sphere_contacts(
 def correct_hfield_contacts(
     hfield: HeightField,
     hfield_geom: int,
-    sphere_radius: wp.array,
+    guard_size: wp.array,
     tolerance: float,
     geom_xpos: wp.array,
+    geom_xmat: wp.array,
     nacon: wp.array,
     contact_geom: wp.array,
     contact_worldid: wp.array,
@@ -282,14 +523,16 @@ def correct_hfield_contacts(
     contact_type: wp.array,
     corrected_out: wp.array,
 ):
-    """Rebuild the sphere-heightfield contacts deeper than any prism allows, in place.
+    """Rebuild the heightfield contacts of spheres and capsules that are deeper than any prism
+    allows, in place.
 
     Args:
       hfield: the terrain heightfield (unrotated geom).
       hfield_geom: its geom id.
-      sphere_radius: (ngeom,) radius of each sphere geom to guard; 0 for every other geom.
-      tolerance: m a contact may exceed the lift bound by before it counts as a fault.
-      geom_xpos: MuJoCo Warp's (nworld, ngeom) geom positions (this step's kinematics).
+      guard_size: (ngeom,) wp.vec2 (radius, half-length) of each guarded geom: a sphere (half-length
+        0) or a capsule along its local z; radius 0 for every other geom.
+      tolerance: m a contact may exceed the deepest prism contact by before it counts as a fault.
+      geom_xpos, geom_xmat: MuJoCo Warp's (nworld, ngeom) geom poses (this step's kinematics).
       nacon: MuJoCo Warp's (1,) contact count.
       contact_geom, contact_worldid, contact_geomcollisionid: d.contact's geom pair, world and
         index of the contact within its pair (0: the pair's deepest).
@@ -298,14 +541,15 @@ def correct_hfield_contacts(
       corrected_out: (1,) counter, incremented once per faulty contact (rebuilt or switched off).
     """
     wp.launch(
-        _correct_sphere_contacts,
+        _correct_contacts,
         dim=contact_dist.shape[0],
         inputs=[
             hfield,
             int(hfield_geom),
-            sphere_radius,
+            guard_size,
             float(tolerance),
             geom_xpos,
+            geom_xmat,
             nacon,
             contact_geom,
             contact_worldid,

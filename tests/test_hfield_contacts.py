@@ -17,17 +17,20 @@ from kernels import hfield_contacts as hc
 from kernels.observations import HeightField
 
 RADIUS = 0.022
+HALF = 0.07  # capsules: about the Go2 calf's
 SIZE, TOP, N = 2.0, 0.2, 41
 
 
-def _scene(top: float, seed: int = 0) -> tuple[mujoco.MjModel, np.ndarray]:
+def _scene(top: float, seed: int = 0, half: float = 0.0) -> tuple[mujoco.MjModel, np.ndarray]:
+    """The field and one free geom: a sphere, or with `half` > 0 a capsule of that half-length."""
     heights = np.random.default_rng(seed).uniform(0.0, top, (N, N))
+    ball = f'type="capsule" size="{RADIUS} {half}"' if half > 0 else f'type="sphere" size="{RADIUS}"'
     xml = f"""
 <mujoco>
   <asset><hfield name="terrain" nrow="{N}" ncol="{N}" size="{SIZE / 2} {SIZE / 2} {top} 0.5"/></asset>
   <worldbody>
     <geom name="terrain" type="hfield" hfield="terrain"/>
-    <body name="ball" pos="0 0 1"><freejoint/><geom name="ball" type="sphere" size="{RADIUS}"/></body>
+    <body name="ball" pos="0 0 1"><freejoint/><geom name="ball" {ball}/></body>
   </worldbody>
 </mujoco>"""
     m = mujoco.MjModel.from_xml_string(xml)
@@ -48,6 +51,7 @@ def _surface(heights: np.ndarray, x: float, y: float) -> float:
 
 
 def _states(heights: np.ndarray, below: float, count: int, seed: int = 1) -> np.ndarray:
+    """Spheres at random xy, their centres `below` m under the surface."""
     xy = np.random.default_rng(seed).uniform(-0.8, 0.8, (count, 2))
     qpos = np.zeros((count, 7))
     qpos[:, :2] = xy
@@ -56,18 +60,55 @@ def _states(heights: np.ndarray, below: float, count: int, seed: int = 1) -> np.
     return qpos
 
 
-def _c_deepest(m: mujoco.MjModel, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """C MuJoCo's deepest contact per state: depth (0 without contact) and normal (hfield -> ball)."""
+def _capsule_states(heights: np.ndarray, below: float, count: int, seed: int = 1):
+    """Capsules of half-length HALF at random xy and orientation, the axis end nearer the surface
+    `below` m under it; with their axes' end points (p0, p1)."""
+    rng = np.random.default_rng(seed)
+    quat = rng.normal(size=(count, 4))
+    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    qpos = np.concatenate([np.zeros((count, 3)), quat], axis=1)
+    qpos[:, :2] = rng.uniform(-0.7, 0.7, (count, 2))
+    mat = np.zeros(9)
+    p0, p1 = np.zeros((count, 3)), np.zeros((count, 3))
+    for k in range(count):
+        mujoco.mju_quat2Mat(mat, quat[k])
+        half = mat.reshape(3, 3)[:, 2] * HALF
+        low = min((half, -half), key=lambda h: h[2] - _surface(heights, *(qpos[k, :2] + h[:2])))
+        qpos[k, 2] = _surface(heights, *(qpos[k, :2] + low[:2])) - below - low[2]
+        p0[k], p1[k] = qpos[k, :3] - half, qpos[k, :3] + half
+    return qpos, p0, p1
+
+
+def _c_deepest(m: mujoco.MjModel, qpos: np.ndarray, with_pos: bool = False):
+    """C MuJoCo's deepest contact per state: depth (0 without contact), normal (hfield -> ball)
+    and, `with_pos`, its position."""
     d = mujoco.MjData(m)
-    depth, normal = np.zeros(len(qpos)), np.zeros((len(qpos), 3))
+    depth, normal, pos = np.zeros(len(qpos)), np.zeros((len(qpos), 3)), np.zeros((len(qpos), 3))
     for k, q in enumerate(qpos):
         d.qpos[:] = q
         mujoco.mj_forward(m, d)
         if d.ncon:
             i = int(np.argmin(d.contact.dist[: d.ncon]))
             assert d.contact.geom[i].tolist() == [0, 1]  # geom 0 is the field
-            depth[k], normal[k] = -d.contact.dist[i], d.contact.frame[i, :3]
-    return depth, normal
+            depth[k], normal[k], pos[k] = -d.contact.dist[i], d.contact.frame[i, :3], d.contact.pos[i]
+    return (depth, normal, pos) if with_pos else (depth, normal)
+
+
+@wp.kernel
+def _deepest_kernel(
+    hf: HeightField, p0: wp.array(dtype=wp.vec3), p1: wp.array(dtype=wp.vec3), out: wp.array(dtype=wp.vec4)
+):
+    i = wp.tid()
+    c = hc.deepest_prism_contact(hf, p0[i], p1[i], RADIUS)
+    out[i] = wp.vec4(c.normal[0], c.normal[1], c.normal[2], c.depth)
+
+
+def _deepest(m: mujoco.MjModel, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
+    """deepest_prism_contact of the axes p0p1: (n, 4) normal and depth."""
+    out = wp.zeros(len(p0), dtype=wp.vec4)
+    ends = [wp.array(p.astype(np.float32), dtype=wp.vec3) for p in (p0, p1)]
+    wp.launch(_deepest_kernel, dim=len(p0), inputs=[_hfield(m, wp.array(m.hfield_data)), *ends, out])
+    return out.numpy()
 
 
 def _hfield(m: mujoco.MjModel, data: wp.array) -> HeightField:
@@ -78,16 +119,20 @@ def _hfield(m: mujoco.MjModel, data: wp.array) -> HeightField:
 
 
 def _guard(m: mujoco.MjModel, mm, counter: wp.array):
-    radius = np.zeros(m.ngeom, np.float32)
-    radius[m.geom("ball").id] = RADIUS
-    radius = wp.array(radius)
+    size = np.zeros((m.ngeom, 2), np.float32)
+    ball = m.geom("ball").id
+    size[ball] = (
+        m.geom_size[ball, 0],
+        m.geom_size[ball, 1] if m.geom_type[ball] == mujoco.mjtGeom.mjGEOM_CAPSULE else 0,
+    )
+    size = wp.array(size, dtype=wp.vec2)
     hf = _hfield(m, mm.hfield_data)
 
     def run(_, d):
         c = d.contact
         hc.correct_hfield_contacts(
-            hf, 0, radius, hc.TOLERANCE, d.geom_xpos, d.nacon, c.geom, c.worldid, c.geomcollisionid,
-            c.dist, c.pos, c.frame, c.type, counter,
+            hf, 0, size, hc.TOLERANCE, d.geom_xpos, d.geom_xmat, d.nacon, c.geom, c.worldid,
+            c.geomcollisionid, c.dist, c.pos, c.frame, c.type, counter,
         )  # fmt: skip
 
     return run
@@ -123,15 +168,7 @@ def test_deepest_prism_contact_is_c_mujocos(steep, below):
     qpos = _states(heights, below, 200)
     c_depth, c_normal = _c_deepest(m, qpos)
 
-    @wp.kernel
-    def deepest(hf: HeightField, centre: wp.array(dtype=wp.vec3), out: wp.array(dtype=wp.vec4)):
-        i = wp.tid()
-        out[i] = hc.deepest_prism_contact(hf, centre[i], RADIUS)
-
-    out = wp.zeros(len(qpos), dtype=wp.vec4)
-    centres = wp.array(qpos[:, :3].astype(np.float32), dtype=wp.vec3)
-    wp.launch(deepest, dim=len(qpos), inputs=[_hfield(m, wp.array(m.hfield_data)), centres, out])
-    out = out.numpy()
+    out = _deepest(m, qpos[:, :3], qpos[:, :3])
     touching = c_depth > 0.0
     assert touching.sum() > 150
     np.testing.assert_allclose(out[touching, 3], c_depth[touching], atol=5e-6)
@@ -139,15 +176,33 @@ def test_deepest_prism_contact_is_c_mujocos(steep, below):
     assert (out[~touching, 3] <= 1e-6).all()
 
 
-def test_guard_rebuilds_mujoco_warps_faulty_contacts(steep):
-    m, heights = steep
-    qpos = _states(heights, 0.003, 200)
+@pytest.mark.parametrize("below", [0.015, -0.005, -0.03])
+def test_deepest_prism_contact_of_a_capsule_is_c_mujocos(below):
+    m, heights = _scene(TOP, half=HALF)
+    qpos, p0, p1 = _capsule_states(heights, below, 200)
     c_depth, c_normal = _c_deepest(m, qpos)
+    out = _deepest(m, p0, p1)
+    touching = c_depth > 0.0
+    assert touching.sum() > 100
+    np.testing.assert_allclose(out[touching, 3], c_depth[touching], atol=5e-6)
+    np.testing.assert_allclose(out[touching, :3], c_normal[touching], atol=1e-4)
+    assert (out[~touching, 3] <= 1e-6).all()
+
+
+@pytest.mark.parametrize("shape", ["sphere", "capsule"])
+def test_guard_rebuilds_mujoco_warps_faulty_contacts(steep, shape):
+    if shape == "sphere":
+        m, heights = steep
+        qpos = _states(heights, 0.003, 200)
+    else:
+        m, heights = _scene(TOP, half=HALF)
+        qpos = _capsule_states(heights, -0.005, 200)[0]
+    c_depth, c_normal, c_pos = _c_deepest(m, qpos, with_pos=True)
     raw, none = _mjw_contacts(m, qpos, guard=False)
     fixed, count = _mjw_contacts(m, qpos, guard=True)
     assert none == 0
     # the fault is there without the guard: contacts several times C's deepest
-    assert (-raw["dist"] > 0.1).sum() > 20 and c_depth.max() < 0.03
+    assert (-raw["dist"] > 0.1).sum() > 20 and c_depth.max() < 0.06
     # same contacts, same order; the guard changed only what it counted
     for k in ("worldid", "geomcollisionid", "geom"):
         np.testing.assert_array_equal(fixed[k], raw[k])
@@ -159,15 +214,14 @@ def test_guard_rebuilds_mujoco_warps_faulty_contacts(steep):
     # contact 0 of a faulty pair is C MuJoCo's deepest contact, the pair's other faulty ones are off
     rebuilt = faulty & (raw["geomcollisionid"] == 0)
     np.testing.assert_allclose(-fixed["dist"][rebuilt], c_depth[w[rebuilt]], atol=5e-6)
-    np.testing.assert_allclose(fixed["frame"][rebuilt][:, 0], c_normal[w[rebuilt]], atol=1e-4)
+    # (MuJoCo Warp's float32 kinematics: edge-on capsule normals move by up to 1.4e-4)
+    np.testing.assert_allclose(fixed["frame"][rebuilt][:, 0], c_normal[w[rebuilt]], atol=5e-4)
     frames = fixed["frame"][rebuilt]
     np.testing.assert_allclose(
         frames @ frames.transpose(0, 2, 1), np.broadcast_to(np.eye(3), frames.shape), atol=1e-5
     )
     np.testing.assert_allclose(np.linalg.det(frames), 1.0, atol=1e-5)
-    centre = qpos[w[rebuilt], :3]
-    midway = centre - c_normal[w[rebuilt]] * (RADIUS - 0.5 * c_depth[w[rebuilt], None])
-    np.testing.assert_allclose(fixed["pos"][rebuilt], midway, atol=1e-5)
+    np.testing.assert_allclose(fixed["pos"][rebuilt], c_pos[w[rebuilt]], atol=3e-4)
     assert (fixed["type"][faulty & ~rebuilt] & 1 == 0).all()
     # no active contact is deeper than C MuJoCo's deepest by more than the tolerance
     active = (fixed["type"] & 1) > 0
