@@ -49,6 +49,9 @@ class BenchConfig:
     """"grid" (the curriculum grid) or "flat"."""
     leg_collisions: bool = True
     """Keep the thigh/calf collision geoms (the collision penalty's input); off measures their cost."""
+    hfield_guard: bool = True
+    """sim.guard_hfield_contacts (kernels/hfield_contacts.py, inside every physics step); off
+    measures its cost. The raw-physics ceiling never runs it."""
     resolution: float | None = None
     """Heightfield sample spacing of the grid in m; None: the config's (0.05). Measures its cost."""
     nconmax: int | None = None
@@ -101,12 +104,18 @@ def env_config(
     nconmax: int | None = None,
     njmax: int | None = None,
     compile_workers: int | None = None,
+    hfield_guard: bool = True,
 ) -> EnvConfig:
     cfg = EnvConfig(num_envs=num_envs)
     grid = cfg.terrain.grid
     if resolution is not None:
         grid = dataclasses.replace(grid, resolution=resolution)
-    sim = dataclasses.replace(cfg.sim, leg_collisions=leg_collisions, compile_workers=compile_workers)
+    sim = dataclasses.replace(
+        cfg.sim,
+        leg_collisions=leg_collisions,
+        compile_workers=compile_workers,
+        guard_hfield_contacts=hfield_guard,
+    )
     if nconmax is not None:
         sim = dataclasses.replace(sim, nconmax=nconmax)
     if njmax is not None:
@@ -147,10 +156,11 @@ def measure(
     nconmax: int | None = None,
     njmax: int | None = None,
     compile_workers: int | None = None,
+    hfield_guard: bool = True,
 ) -> dict:
     """One row of the table."""
     t0 = time.perf_counter()
-    cfg = env_config(num_envs, terrain, legs, resolution, nconmax, njmax, compile_workers)
+    cfg = env_config(num_envs, terrain, legs, resolution, nconmax, njmax, compile_workers, hfield_guard)
     env = Go2Env(cfg, device=device)
     build = time.perf_counter() - t0
     dev = env.wp_device
@@ -189,10 +199,15 @@ def measure(
 
     # 3. Raw physics ceiling: decimation x mujoco_warp.step alone (no PD kernel), replayed on the
     # env's own states (interleaved with env steps, which keep resetting fallen robots), so the
-    # contact load is the one the env sees.
+    # contact load is the one the env sees. MuJoCo Warp alone: the project's heightfield guard (its
+    # contactfilter callback) is off while the ceiling runs or is captured.
     def raw():
-        for _ in range(env.cfg.sim.decimation):
-            mjw.step(env.m, env.d)
+        guard, env.m.callback.contactfilter = env.m.callback.contactfilter, None
+        try:
+            for _ in range(env.cfg.sim.decimation):
+                mjw.step(env.m, env.d)
+        finally:
+            env.m.callback.contactfilter = guard
 
     with wp.ScopedDevice(dev):
         raw_fn = _graph_or_call(raw, dev)
@@ -257,7 +272,8 @@ def main(cfg: BenchConfig) -> list[dict]:
     print(
         f"gimwarp.bench  device {device} ({device.name})  warp {wp.__version__}  "
         f"mujoco_warp {mjw.__version__}  torch {torch.__version__}  terrain {cfg.terrain}  "
-        f"steps {cfg.steps}  leg collisions {cfg.leg_collisions}  resolution {cfg.resolution or 'default'}  "
+        f"steps {cfg.steps}  leg collisions {cfg.leg_collisions}  hfield guard {cfg.hfield_guard}  "
+        f"resolution {cfg.resolution or 'default'}  "
         f"nconmax {cfg.nconmax or 'default'}  njmax {cfg.njmax or 'default'}"
     )
     rows = []
@@ -273,6 +289,7 @@ def main(cfg: BenchConfig) -> list[dict]:
             cfg.nconmax,
             cfg.njmax,
             cfg.compile_workers,
+            cfg.hfield_guard,
         )
         rows.append(row)
         print(

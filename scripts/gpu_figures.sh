@@ -14,6 +14,7 @@
 #           minibatch step replayed as a CUDA graph, in one call
 #   part 8: part 7 without TF32 and the 16384-env GIM row, in about 6 minutes
 #   part 9: part 8's learning half after the sample fix (afcd921), then bench_gim at 16384 / 65536
+#   part 10: env throughput with and without the heightfield contact guard, and the kernel profile
 #   part 7: part 6 in under 10 minutes, with the tiled GIM kernel (bench_gim times the
 #           thread-store one beside it) and TF32 matmuls on top of the graph replay
 set -u
@@ -92,4 +93,9 @@ if [ "$part" = 9 ]; then  # the graph replay once rsl-rl's unused action sample 
   run bench_learning9_rslrl 60 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco --no-device-lr --json-out "$out/bench_learning9_rslrl.json"
   # issue 4's rows part 8 lacked (16384; the kernel table its 90 s cut), last: it may run out of time
   run bench_gim9 150 python -m kernels.bench_gim --device cuda --physics-mjcf assets/go2/go2.xml --num-envs 16384 65536
+fi
+if [ "$part" = 10 ]; then  # the heightfield guard's cost (b6f434b) and the env table on its code, ~5 minutes cold
+  run bench10 200 python -m gimwarp.bench --device cuda --num-envs 4096 16384 --steps 150 --no-startup --json-out "$out/bench10.json"
+  run bench10_noguard 100 python -m gimwarp.bench --device cuda --num-envs 4096 16384 --steps 150 --no-startup --no-hfield-guard --json-out "$out/bench10_noguard.json"
+  run profile10 90 python -m gimwarp.profile --device cuda --num-envs 4096 --steps 20 --json-out "$out/profile10.json"
 fi

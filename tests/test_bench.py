@@ -39,9 +39,12 @@ def test_env_bench_reports_every_column(tmp_path):
 def test_env_bench_config_builds_the_requested_scene():
     from gimwarp import bench
 
-    cfg = bench.env_config(16, "grid", leg_collisions=False, resolution=0.1, nconmax=12, njmax=64)
+    cfg = bench.env_config(
+        16, "grid", leg_collisions=False, resolution=0.1, nconmax=12, njmax=64, hfield_guard=False
+    )
     assert cfg.num_envs == 16 and cfg.terrain.grid.resolution == 0.1 and not cfg.sim.leg_collisions
-    assert (cfg.sim.nconmax, cfg.sim.njmax) == (12, 64)
+    assert (cfg.sim.nconmax, cfg.sim.njmax) == (12, 64) and not cfg.sim.guard_hfield_contacts
+    assert bench.env_config(16, "grid").sim.guard_hfield_contacts
 
 
 def test_learning_bench_times_each_variant(tmp_path):
