@@ -368,3 +368,56 @@ def test_heightfield_guard_runs_in_the_step_and_is_logged(device):
     off.mjm.geom_margin[off.mjm.geom("FL_foot").id] = 0.01
     with pytest.raises(ValueError, match="geom_margin"):
         off._install_hfield_guard()
+
+
+def _deepest_per_pair(worlds: np.ndarray, geoms: np.ndarray, depth: np.ndarray) -> dict:
+    out: dict[tuple[int, int], float] = {}
+    for w, g, x in zip(worlds.tolist(), geoms.tolist(), depth.tolist(), strict=True):
+        out[(w, g)] = max(out.get((w, g), -np.inf), x)
+    return out
+
+
+def test_heightfield_guard_matches_c_mujoco_on_the_env_terrain(device):
+    """The env's own model and terrain, robots with their feet 4 cm into slopes and rough ground:
+    without the guard MuJoCo Warp has foot or leg contacts centimetres deeper than C MuJoCo's for
+    the same geom pair; with it, no active contact is deeper than C's deepest by more than the
+    guard's tolerance."""
+    import mujoco
+    import mujoco_warp as mjw
+
+    from kernels.hfield_contacts import TOLERANCE
+
+    n = 8
+    env = Go2Env(small_cfg(n, **{"init.random_episode_start": False}), device=device)
+    state = env.curriculum_state_dict()
+    state["terrain_level"] = np.ones(n, np.int32)
+    env.load_curriculum_state_dict(state)
+    _feet_into_the_ground(env, 0.04)
+    qpos = env.d.qpos.numpy().astype(np.float64)
+    terrain = env.scene.terrain_geom
+    c_deepest: dict[tuple[int, int], float] = {}
+    data = mujoco.MjData(env.mjm)
+    for e in range(n):
+        data.qpos[:] = qpos[e]
+        mujoco.mj_forward(env.mjm, data)
+        c = data.contact
+        robot = np.where(c.geom[:, 0] == terrain, c.geom[:, 1], c.geom[:, 0])
+        c_deepest.update(_deepest_per_pair(np.full(data.ncon, e), robot, -c.dist))
+
+    def mjw_deepest(guard) -> dict:
+        env.m.callback.contactfilter = guard
+        mjw.forward(env.m, env.d)
+        k = int(env.d.nacon.numpy()[0])
+        on = (env.d.contact.type.numpy()[:k] & 1) > 0
+        pair = env.d.contact.geom.numpy()[:k][on]
+        robot = np.where(pair[:, 0] == terrain, pair[:, 1], pair[:, 0])
+        return _deepest_per_pair(
+            env.d.contact.worldid.numpy()[:k][on], robot, -env.d.contact.dist.numpy()[:k][on]
+        )
+
+    guard = env.m.callback.contactfilter
+    raw, fixed = mjw_deepest(None), mjw_deepest(guard)
+    excess_raw = max(raw[p] - c_deepest.get(p, 0.0) for p in raw)
+    excess_fixed = max(fixed[p] - c_deepest.get(p, 0.0) for p in fixed)
+    assert excess_raw > 0.01, excess_raw
+    assert excess_fixed <= TOLERANCE, excess_fixed
