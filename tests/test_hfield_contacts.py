@@ -14,6 +14,7 @@ import pytest
 import warp as wp
 
 from kernels import hfield_contacts as hc
+from kernels import prism_contacts
 from kernels.observations import HeightField
 
 RADIUS = 0.022
@@ -291,7 +292,7 @@ def test_closest_on_triangle_against_numpy():
     @wp.kernel
     def nearest(p: wp.array(dtype=wp.vec3), tri: wp.array2d(dtype=wp.vec3), out: wp.array(dtype=wp.vec3)):
         i = wp.tid()
-        out[i] = hc._closest_on_triangle(p[i], tri[i, 0], tri[i, 1], tri[i, 2])
+        out[i] = prism_contacts.closest_on_triangle(p[i], tri[i, 0], tri[i, 1], tri[i, 2])
 
     out = wp.zeros(500, dtype=wp.vec3)
     wp.launch(
