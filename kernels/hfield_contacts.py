@@ -36,10 +36,10 @@ from kernels.prism_contacts import PrismContact, capsule_prism, sphere_prism
 
 _CONSTRAINT = wp.constant(1)  # mujoco_warp.ContactType.CONSTRAINT
 TOLERANCE = 1.0e-3
-"""m by which a contact may exceed the deepest prism contact and still be left as it is. On the
-test's steep random field (sphere centres 3 mm under the surface) half of MuJoCo Warp's 997
-contacts are within 1e-8 m of it, 10 lie 0.1-1 mm past it, and 478 more than 1 mm (374 more than
-1 cm, up to 0.17 m): the faults are far from EPA's rounding."""
+"""m by which a contact may exceed the deepest prism contact and still be left as it is. On
+scripts/repro_mjw_hfield_depth.py's steep random field (400 sphere centres 3 mm under the surface)
+half of MuJoCo Warp's 997 contacts are within 1e-8 m of it, 10 lie 0.1-1 mm past it, and 478
+more than 1 mm (374 more than 1 cm, up to 0.17 m): the faults are far from EPA's rounding."""
 
 
 @wp.func

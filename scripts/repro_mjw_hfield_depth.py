@@ -8,7 +8,8 @@ free spheres of radius 0.022 m at random xy, each placed so that its centre is `
 surface at its xy (so its true penetration is radius + below, about 2.5 cm). One world per sphere in
 MuJoCo Warp (the same model, one sphere enabled per world through its position: the others are
 parked 10 m up), and the same states in C MuJoCo. Prints how many spheres get a contact deeper
-than 0.1 m in each engine, and the worst ones.
+than 0.1 m in each engine, how many of MuJoCo Warp's contacts are deeper than C's deepest for
+their sphere by 1 mm, 1 cm and 5 cm, and the worst ones.
 """
 
 import argparse
@@ -94,6 +95,14 @@ def main() -> None:
         f"C MuJoCo {mujoco.__version__} deepest {c_depth.max():.4f} m, deeper than 0.1 m in "
         f"{int((c_depth > 0.1).sum())}; MuJoCo Warp {mjw.__version__ if hasattr(mjw, '__version__') else ''} "
         f"deeper than 0.1 m in {int((w_depth > 0.1).sum())}"
+    )
+    over = -dw.contact.dist.numpy()[:count] - c_depth[dw.contact.worldid.numpy()[:count]]
+    print(
+        f"MuJoCo Warp's {count} contacts against C's deepest of their sphere: deeper by more than "
+        + ", ".join(
+            f"{label}: {int((over > x).sum())}"
+            for label, x in (("1 mm", 1e-3), ("1 cm", 1e-2), ("5 cm", 5e-2))
+        )
     )
     for k in np.argsort(-w_depth)[:5]:
         print(
