@@ -15,6 +15,7 @@
 #   part 8: part 7 without TF32 and the 16384-env GIM row, in about 6 minutes
 #   part 9: part 8's learning half after the sample fix (afcd921), then bench_gim at 16384 / 65536
 #   part 10: env throughput with and without the heightfield contact guard, and the kernel profile
+#   part 11: parts 9 and 10 cut to one call of under 10 minutes (no rsl-rl loop, bench_gim, profile)
 #   part 7: part 6 in under 10 minutes, with the tiled GIM kernel (bench_gim times the
 #           thread-store one beside it) and TF32 matmuls on top of the graph replay
 set -u
@@ -93,6 +94,13 @@ if [ "$part" = 9 ]; then  # the graph replay once rsl-rl's unused action sample 
   run bench_learning9_rslrl 60 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco --no-device-lr --json-out "$out/bench_learning9_rslrl.json"
   # issue 4's rows part 8 lacked (16384; the kernel table its 90 s cut), last: it may run out of time
   run bench_gim9 150 python -m kernels.bench_gim --device cuda --physics-mjcf assets/go2/go2.xml --num-envs 16384 65536
+fi
+if [ "$part" = 11 ]; then  # parts 9 and 10 for one call of under 10 minutes (cold cache): no rsl-rl loop, no bench_gim
+  run gpu_tests11 90 python -m pytest -q -p no:cacheprovider gpu_tests/test_ppo_cuda.py gpu_tests/test_capture_gim.py
+  run bench_learning11 150 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco ppo --json-out "$out/bench_learning11.json"
+  run bench_learning11_graph 80 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco ppo --cuda-graph --json-out "$out/bench_learning11_graph.json"
+  run bench11 120 python -m gimwarp.bench --device cuda --num-envs 4096 16384 --steps 100 --no-startup --json-out "$out/bench11.json"
+  run bench11_noguard 80 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 100 --no-startup --no-hfield-guard --json-out "$out/bench11_noguard.json"
 fi
 if [ "$part" = 10 ]; then  # the heightfield guard's cost (b6f434b) and the env table on its code, ~5 minutes cold
   run bench10 200 python -m gimwarp.bench --device cuda --num-envs 4096 16384 --steps 150 --no-startup --json-out "$out/bench10.json"
