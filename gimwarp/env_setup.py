@@ -87,7 +87,8 @@ class EnvSetupMixin:
                 )
         if not np.allclose(mjm.geom_quat[terrain], [1.0, 0.0, 0.0, 0.0]):
             raise ValueError("sim.guard_hfield_contacts needs an unrotated terrain geom")
-        guard_size = wp.array(size, dtype=wp.vec2)
+        self.hfield_guard_size = guard_size = wp.array(size, dtype=wp.vec2)
+        """(ngeom,) (radius, half-length) of the guarded geoms, 0 for the others."""
 
         def guard(m, d):
             c = d.contact

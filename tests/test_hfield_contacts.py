@@ -301,3 +301,58 @@ def test_closest_on_triangle_against_numpy():
     p64, tri64 = p.astype(np.float64), tri.astype(np.float64)
     expected = np.stack([_nearest_on_triangle_np(q, *t) for q, t in zip(p64, tri64, strict=True)])
     np.testing.assert_allclose(out.numpy(), expected, atol=2e-5)
+
+
+def test_guarded_drops_penetrate_like_c_mujoco():
+    """Dynamics, not only geometry: 4 kg balls of the foot's radius dropped at 1.5 m/s onto the
+    steep field, 40 steps of 5 ms with the Go2's solver settings. The deepest penetration of each
+    drop with the guard follows C MuJoCo's; without it MuJoCo Warp's contacts say centimetres
+    deeper (the solver pushes on a depth the balls never had)."""
+    _, heights = _scene(TOP)
+    xml = f"""
+<mujoco>
+  <option timestep="0.005" iterations="4" ls_iterations="8" solver="Newton" cone="pyramidal"/>
+  <asset><hfield name="terrain" nrow="{N}" ncol="{N}" size="{SIZE / 2} {SIZE / 2} {TOP} 0.5"/></asset>
+  <worldbody>
+    <geom name="terrain" type="hfield" hfield="terrain"/>
+    <body name="ball" pos="0 0 1">
+      <freejoint/><geom name="ball" type="sphere" size="{RADIUS}" mass="4"/>
+    </body>
+  </worldbody>
+</mujoco>"""
+    m = mujoco.MjModel.from_xml_string(xml)
+    m.hfield_data[:] = (heights / TOP).ravel()
+    qpos = _states(heights, -0.03, 100)  # the ball's bottom 8 mm over the surface
+    qvel = np.zeros((len(qpos), 6))
+    qvel[:, 2] = -1.5
+    steps = 40
+    d = mujoco.MjData(m)
+    c_deepest = np.zeros(len(qpos))
+    for k in range(len(qpos)):
+        mujoco.mj_resetData(m, d)
+        d.qpos[:], d.qvel[:] = qpos[k], qvel[k]
+        for _ in range(steps):
+            mujoco.mj_step(m, d)
+            c_deepest[k] = max(c_deepest[k], -d.contact.dist[: d.ncon].min(initial=0.0))
+
+    def mjw_deepest(guard: bool) -> np.ndarray:
+        mm = mjw.put_model(m)
+        mm.opt.warn_overflow = 0  # 4 Newton iterations are the Go2's deliberate budget
+        if guard:
+            mm.callback.contactfilter = _guard(m, mm, wp.zeros(1, dtype=int))
+        dw = mjw.put_data(m, mujoco.MjData(m), nworld=len(qpos), nconmax=16 * len(qpos), njmax=64)
+        dw.qpos.assign(qpos.astype(np.float32))
+        dw.qvel.assign(qvel.astype(np.float32))
+        deepest = np.zeros(len(qpos))
+        for _ in range(steps):
+            mjw.step(mm, dw)
+            n = int(dw.nacon.numpy()[0])
+            on = (dw.contact.type.numpy()[:n] & 1) > 0
+            np.maximum.at(deepest, dw.contact.worldid.numpy()[:n][on], -dw.contact.dist.numpy()[:n][on])
+        return deepest
+
+    pct = (50, 90, 99)
+    raw, fixed = mjw_deepest(False), mjw_deepest(True)
+    assert (np.percentile(raw, 90) - np.percentile(c_deepest, 90)) > 0.01
+    np.testing.assert_allclose(np.percentile(fixed, pct), np.percentile(c_deepest, pct), atol=1e-3)
+    assert (np.abs(fixed - c_deepest) < 5e-3).mean() >= 0.95
