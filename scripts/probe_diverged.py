@@ -57,6 +57,7 @@ def main(cfg: ProbeConfig) -> None:
             "sim.guard_hfield_contacts": cfg.guard_hfield_contacts,
         },
     )
+    env.log_interval = cfg.steps + 1  # one log interval: the guard's count covers the whole probe
     if cfg.substeps_factor != 1:
         env.m.opt.timestep.fill_(float(env.mjm.opt.timestep) / cfg.substeps_factor)
     d = env.d
