@@ -421,3 +421,14 @@ def test_heightfield_guard_matches_c_mujoco_on_the_env_terrain(device):
     excess_fixed = max(fixed[p] - c_deepest.get(p, 0.0) for p in fixed)
     assert excess_raw > 0.01, excess_raw
     assert excess_fixed <= TOLERANCE, excess_fixed
+
+
+def test_env_state_from_before_the_guard_loads(device):
+    """A checkpoint's env state written before the guard's counter existed resumes (counter 0)."""
+    env = Go2Env(small_cfg(2), device=device)
+    env.step(torch.zeros((2, 12), device=env.device))
+    state = env.state_dict()
+    del state["hfield_faults"]
+    env.hfield_faults.fill_(7)
+    env.load_state_dict(state)
+    assert int(env.hfield_faults.numpy()[0]) == 0
