@@ -2,7 +2,8 @@
 
 One env step (captured in a CUDA graph on GPU, plain launches on CPU; no host synchronisation):
 
-    actions -> decimation x (PD torque kernel -> mujoco_warp.step)
+    actions -> decimation x (PD torque kernel -> mujoco_warp.step, whose collision stage ends with
+      the project's heightfield contact guard, kernels/hfield_contacts.py)
       -> robot state + contact flags -> terrain height under the base -> rewards
       -> terminations (falls, time-outs, NaN/inf, MuJoCo Warp overflow) -> estimator targets
       -> episode log -> terrain curriculum -> resets of done envs (state, actuation draws)
