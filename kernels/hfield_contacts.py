@@ -107,6 +107,29 @@ def deepest_prism_contact(hfield: HeightField, p0: wp.vec3, p1: wp.vec3, radius:
     return best
 
 
+@wp.func
+def _depth_under(hfield: HeightField, q: wp.vec3, p0: wp.vec3, p1: wp.vec3, radius: float) -> float:
+    """Depth of the capsule p0p1 (a sphere: p0 == p1) into the one prism under the point q: a
+    lower bound of the deepest prism contact, cheap enough to clear sound contacts without the
+    full search."""
+    dx = 2.0 * hfield.size[0] / float(hfield.ncol - 1)
+    dy = 2.0 * hfield.size[1] / float(hfield.nrow - 1)
+    u = wp.clamp((q[0] + hfield.size[0]) / dx, 0.0, float(hfield.ncol - 1))
+    v = wp.clamp((q[1] + hfield.size[1]) / dy, 0.0, float(hfield.nrow - 1))
+    c = wp.min(int(wp.floor(u)), hfield.ncol - 2)
+    r = wp.min(int(wp.floor(v)), hfield.nrow - 2)
+    a = _vertex(hfield, r, c, dx, dy)
+    b = _vertex(hfield, r, c + 1, dx, dy)  # triangle (r,c)-(r,c+1)-(r+1,c+1)
+    e = _vertex(hfield, r + 1, c + 1, dx, dy)
+    if u - float(c) < v - float(r):  # triangle (r,c)-(r+1,c+1)-(r+1,c)
+        b = e
+        e = _vertex(hfield, r + 1, c, dx, dy)
+    zb = -hfield.size[3]
+    if wp.length_sq(p1 - p0) == 0.0:
+        return sphere_prism(p0, radius, a, b, e, zb).depth
+    return capsule_prism(p0, p1, radius, a, b, e, zb).depth
+
+
 @wp.kernel
 def _correct_contacts(
     # in
@@ -149,7 +172,15 @@ def _correct_contacts(
     centre = geom_xpos[worldid, other] - hfield.pos  # the field's frame: unrotated, at its centre
     rot = geom_xmat[worldid, other]
     half = wp.vec3(rot[0, 2], rot[1, 2], rot[2, 2]) * size[1]
-    deepest = deepest_prism_contact(hfield, centre - half, centre + half, radius)
+    p0 = centre - half
+    p1 = centre + half
+    # no deeper than a prism under the geom (<= the deepest): sound, the same verdict as the search
+    bound = _depth_under(hfield, p0, p0, p1, radius)
+    if size[1] > 0.0:
+        bound = wp.max(bound, _depth_under(hfield, p1, p0, p1, radius))
+    if -contact_dist[conid] <= bound + tolerance:
+        return
+    deepest = deepest_prism_contact(hfield, p0, p1, radius)
     depth = deepest.depth
     if -contact_dist[conid] <= depth + tolerance:
         return
