@@ -69,6 +69,16 @@ def _cell_range(lo: float, hi: float, half: float, step: float, nsample: int) ->
 
 
 @wp.func
+def _prism_contact(
+    p0: wp.vec3, p1: wp.vec3, radius: float, a: wp.vec3, b: wp.vec3, e: wp.vec3, zb: float
+) -> PrismContact:
+    """The contact of the capsule p0p1 (a sphere: p0 == p1) with the prism abe down to zb."""
+    if wp.length_sq(p1 - p0) == 0.0:
+        return sphere_prism(p0, radius, a, b, e, zb)
+    return capsule_prism(p0, p1, radius, a, b, e, zb)
+
+
+@wp.func
 def deepest_prism_contact(hfield: HeightField, p0: wp.vec3, p1: wp.vec3, radius: float) -> PrismContact:
     """C MuJoCo's deepest contact of a capsule with axis p0p1 (a sphere: p0 == p1; in the field's
     frame) against the field: the deepest of its contacts with the prisms of the cells under its
@@ -80,7 +90,6 @@ def deepest_prism_contact(hfield: HeightField, p0: wp.vec3, p1: wp.vec3, radius:
     cols = _cell_range(lo[0], hi[0], hfield.size[0], dx, hfield.ncol)
     rows = _cell_range(lo[1], hi[1], hfield.size[1], dy, hfield.nrow)
     zb = -hfield.size[3]
-    sphere = wp.length_sq(p1 - p0) == 0.0
     best = PrismContact()
     best.normal = wp.vec3(0.0, 0.0, 1.0)
     best.depth = -1.0e10
@@ -97,11 +106,7 @@ def deepest_prism_contact(hfield: HeightField, p0: wp.vec3, p1: wp.vec3, radius:
                 if t == 1:  # triangle (r,c)-(r+1,c+1)-(r+1,c)
                     b = p11
                     e = p01
-                contact = best
-                if sphere:
-                    contact = sphere_prism(p0, radius, p00, b, e, zb)
-                else:
-                    contact = capsule_prism(p0, p1, radius, p00, b, e, zb)
+                contact = _prism_contact(p0, p1, radius, p00, b, e, zb)
                 if contact.depth > best.depth:
                     best = contact
     return best
@@ -124,10 +129,7 @@ def _depth_under(hfield: HeightField, q: wp.vec3, p0: wp.vec3, p1: wp.vec3, radi
     if u - float(c) < v - float(r):  # triangle (r,c)-(r+1,c+1)-(r+1,c)
         b = e
         e = _vertex(hfield, r + 1, c, dx, dy)
-    zb = -hfield.size[3]
-    if wp.length_sq(p1 - p0) == 0.0:
-        return sphere_prism(p0, radius, a, b, e, zb).depth
-    return capsule_prism(p0, p1, radius, a, b, e, zb).depth
+    return _prism_contact(p0, p1, radius, a, b, e, -hfield.size[3]).depth
 
 
 @wp.kernel

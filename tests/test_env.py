@@ -328,12 +328,17 @@ def test_gim_dt_reaches_the_observer_and_the_export(device):
     np.testing.assert_allclose(np.array(info["gim"]["W"]), expected, rtol=1e-12)
 
 
-def _feet_into_the_ground(env: Go2Env, depth: float) -> None:
-    """Lower every base until its lowest foot sphere is `depth` inside the terrain, at rest."""
+def _feet_in_the_ground(device, n: int, depth: float) -> Go2Env:
+    """n robots on the small grid's level 1 (slopes and rough ground), every base lowered until its
+    lowest foot sphere is `depth` inside the terrain, at rest."""
     import mujoco
 
     from assets import go2
 
+    env = Go2Env(small_cfg(n, **{"init.random_episode_start": False}), device=device)
+    state = env.curriculum_state_dict()
+    state["terrain_level"] = np.ones(n, np.int32)
+    env.load_curriculum_state_dict(state)
     m, grid = env.mjm, env.scene.grid
     feet = [m.geom(name).id for name in go2.FOOT_GEOMS]
     radius = float(m.geom_size[feet[0], 0])
@@ -345,6 +350,7 @@ def _feet_into_the_ground(env: Go2Env, depth: float) -> None:
         qpos[e, 2] -= (p[:, 2] - radius - grid.height_at(p[:, 0], p[:, 1])).min() + depth
     env.d.qpos.assign(qpos.astype(np.float32))
     env.d.qvel.zero_()
+    return env
 
 
 def test_heightfield_guard_runs_in_the_step_and_is_logged(device):
@@ -352,11 +358,7 @@ def test_heightfield_guard_runs_in_the_step_and_is_logged(device):
     any prism allows (tests/test_hfield_contacts.py has the geometry); the env's guard rebuilds
     them inside the physics step, counts them and logs the count per interval."""
     n = 8
-    env = Go2Env(small_cfg(n, **{"init.random_episode_start": False}), device=device)
-    state = env.curriculum_state_dict()
-    state["terrain_level"] = np.ones(n, np.int32)
-    env.load_curriculum_state_dict(state)
-    _feet_into_the_ground(env, 0.04)
+    env = _feet_in_the_ground(device, n, 0.04)
     env.step(torch.zeros((n, 12), device=env.device))
     rebuilt = int(env.hfield_faults.numpy()[0])
     assert rebuilt > 0
@@ -370,9 +372,11 @@ def test_heightfield_guard_runs_in_the_step_and_is_logged(device):
         off._install_hfield_guard()
 
 
-def _deepest_per_pair(worlds: np.ndarray, geoms: np.ndarray, depth: np.ndarray) -> dict:
+def _deepest_per_pair(worlds: np.ndarray, pairs: np.ndarray, depth: np.ndarray, terrain: int) -> dict:
+    """Deepest contact per (world, robot geom) of contacts with the terrain geom."""
+    robot = np.where(pairs[:, 0] == terrain, pairs[:, 1], pairs[:, 0])
     out: dict[tuple[int, int], float] = {}
-    for w, g, x in zip(worlds.tolist(), geoms.tolist(), depth.tolist(), strict=True):
+    for w, g, x in zip(worlds.tolist(), robot.tolist(), depth.tolist(), strict=True):
         out[(w, g)] = max(out.get((w, g), -np.inf), x)
     return out
 
@@ -388,11 +392,7 @@ def test_heightfield_guard_matches_c_mujoco_on_the_env_terrain(device):
     from kernels.hfield_contacts import TOLERANCE
 
     n = 8
-    env = Go2Env(small_cfg(n, **{"init.random_episode_start": False}), device=device)
-    state = env.curriculum_state_dict()
-    state["terrain_level"] = np.ones(n, np.int32)
-    env.load_curriculum_state_dict(state)
-    _feet_into_the_ground(env, 0.04)
+    env = _feet_in_the_ground(device, n, 0.04)
     qpos = env.d.qpos.numpy().astype(np.float64)
     terrain = env.scene.terrain_geom
     c_deepest: dict[tuple[int, int], float] = {}
@@ -401,18 +401,16 @@ def test_heightfield_guard_matches_c_mujoco_on_the_env_terrain(device):
         data.qpos[:] = qpos[e]
         mujoco.mj_forward(env.mjm, data)
         c = data.contact
-        robot = np.where(c.geom[:, 0] == terrain, c.geom[:, 1], c.geom[:, 0])
-        c_deepest.update(_deepest_per_pair(np.full(data.ncon, e), robot, -c.dist))
+        c_deepest.update(_deepest_per_pair(np.full(data.ncon, e), c.geom, -c.dist, terrain))
 
     def mjw_deepest(guard) -> dict:
         env.m.callback.contactfilter = guard
         mjw.forward(env.m, env.d)
         k = int(env.d.nacon.numpy()[0])
         on = (env.d.contact.type.numpy()[:k] & 1) > 0
-        pair = env.d.contact.geom.numpy()[:k][on]
-        robot = np.where(pair[:, 0] == terrain, pair[:, 1], pair[:, 0])
+        c = env.d.contact
         return _deepest_per_pair(
-            env.d.contact.worldid.numpy()[:k][on], robot, -env.d.contact.dist.numpy()[:k][on]
+            c.worldid.numpy()[:k][on], c.geom.numpy()[:k][on], -c.dist.numpy()[:k][on], terrain
         )
 
     guard = env.m.callback.contactfilter

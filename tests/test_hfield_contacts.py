@@ -22,12 +22,21 @@ HALF = 0.07  # capsules: about the Go2 calf's
 SIZE, TOP, N = 2.0, 0.2, 41
 
 
-def _scene(top: float, seed: int = 0, half: float = 0.0) -> tuple[mujoco.MjModel, np.ndarray]:
-    """The field and one free geom: a sphere, or with `half` > 0 a capsule of that half-length."""
+GO2_SOLVER = '<option timestep="0.005" iterations="4" ls_iterations="8" solver="Newton" cone="pyramidal"/>'
+
+
+def _scene(
+    top: float, seed: int = 0, half: float = 0.0, mass: float | None = None, option: str = ""
+) -> tuple[mujoco.MjModel, np.ndarray]:
+    """The field and one free geom: a sphere, or with `half` > 0 a capsule of that half-length;
+    `mass` (kg) instead of MuJoCo's default density, `option` an <option> element."""
     heights = np.random.default_rng(seed).uniform(0.0, top, (N, N))
     ball = f'type="capsule" size="{RADIUS} {half}"' if half > 0 else f'type="sphere" size="{RADIUS}"'
+    if mass is not None:
+        ball += f' mass="{mass}"'
     xml = f"""
 <mujoco>
+  {option}
   <asset><hfield name="terrain" nrow="{N}" ncol="{N}" size="{SIZE / 2} {SIZE / 2} {top} 0.5"/></asset>
   <worldbody>
     <geom name="terrain" type="hfield" hfield="terrain"/>
@@ -308,20 +317,7 @@ def test_guarded_drops_penetrate_like_c_mujoco():
     steep field, 40 steps of 5 ms with the Go2's solver settings. The deepest penetration of each
     drop with the guard follows C MuJoCo's; without it MuJoCo Warp's contacts say centimetres
     deeper (the solver pushes on a depth the balls never had)."""
-    _, heights = _scene(TOP)
-    xml = f"""
-<mujoco>
-  <option timestep="0.005" iterations="4" ls_iterations="8" solver="Newton" cone="pyramidal"/>
-  <asset><hfield name="terrain" nrow="{N}" ncol="{N}" size="{SIZE / 2} {SIZE / 2} {TOP} 0.5"/></asset>
-  <worldbody>
-    <geom name="terrain" type="hfield" hfield="terrain"/>
-    <body name="ball" pos="0 0 1">
-      <freejoint/><geom name="ball" type="sphere" size="{RADIUS}" mass="4"/>
-    </body>
-  </worldbody>
-</mujoco>"""
-    m = mujoco.MjModel.from_xml_string(xml)
-    m.hfield_data[:] = (heights / TOP).ravel()
+    m, heights = _scene(TOP, mass=4.0, option=GO2_SOLVER)
     qpos = _states(heights, -0.03, 100)  # the ball's bottom 8 mm over the surface
     qvel = np.zeros((len(qpos), 6))
     qvel[:, 2] = -1.5
