@@ -9,7 +9,8 @@ Per rollout step, for each num_envs:
 - stacking a 6-step history for an MLP (HIMloco's torch.cat of the (N, 6*45) buffer per step);
 - with --compare-previous (default), the other window kernels on observers like it, timed the same
   way: the generic kernel (runtime dim and window), the unrolled kernel whose threads store their
-  own states (the default before the tiled store) and, on CUDA, the tiled one with other blocks.
+  own states (the default before the tiled store) and, on CUDA, the tiled one with other blocks
+  and both stores with the ring prefetch (kernels/gim.py, _encode_window_for).
 Per learning minibatch (PPO: 4096 envs * 24 steps / 4 minibatches by default), forward + backward:
 - a TCN encoder over a 50-step history (RMA-style adaptation module: per-step linear 45 -> 32,
   three 1-D convolutions, linear -> 19), which must be recomputed on every minibatch;
@@ -70,13 +71,23 @@ def bench_gim(
     window: int,
     tiled: bool | None = None,
     block_dim: int = TILE_BLOCK,
+    prefetch: bool = False,
 ) -> tuple[float, float]:
-    """(seconds per update in a graph or loop, seconds per eager update); tiled / block_dim pick
-    the window kernel's state store (the observer's default: tiled on CUDA, TILE_BLOCK threads)."""
+    """(seconds per update in a graph or loop, seconds per eager update); tiled / block_dim /
+    prefetch pick the window kernel's state store and ring loads (the observer's default: tiled
+    on CUDA, TILE_BLOCK threads, no prefetch)."""
     ob = GIMObserver(num_envs, NUM_CHANNELS, dim=dim, window=window, device=device)
     if tiled is not None:
         ob._window = _WindowLauncher(
-            ob.weights, ob._reset_weights, ob._reset_fill, ob._ring, ob._ctrl, ob._state, tiled, block_dim
+            ob.weights,
+            ob._reset_weights,
+            ob._reset_fill,
+            ob._ring,
+            ob._ctrl,
+            ob._state,
+            tiled,
+            block_dim,
+            prefetch,
         )
     obs = torch.randn((num_envs, NUM_CHANNELS), device=wp.device_to_torch(device))
     return _time_update(lambda: ob.update(obs), device, steps)
@@ -236,11 +247,16 @@ def main(args: BenchGIMConfig) -> None:
         # Rows labelled by kernel, so that each num_envs still has one row starting with its number.
         others = [("generic", None), ("thread", (False, TILE_BLOCK))]
         if device.is_cuda:
+            others += [
+                (f"pf-tile{TILE_BLOCK}", (True, TILE_BLOCK, True)),
+                ("pf-thread", (False, TILE_BLOCK, True)),
+            ]
             others += [(f"tile{b}", (True, b)) for b in (64, 256) if b != TILE_BLOCK]
         print()
         print(
             "GIM update with the other kernels (us): generic = runtime dim and window; thread = "
-            "unrolled, each thread storing its own state; tileN = tiled store, N threads per block"
+            "unrolled, each thread storing its own state; tileN = tiled store, N threads per block; "
+            "pf- = the same with the ring column prefetched before the control word"
         )
         header = f"{'kernel':>9} | {'num_envs':>8} | {'GIM update':>10} | {'GIM eager':>9} | {'GIM GB/s':>8}"
         print(header + " | speed-up")

@@ -213,7 +213,7 @@ TILE_BLOCK = 128
 
 
 @functools.cache
-def _encode_window_for(dim: int, window: int, tiled: bool = False) -> wp.Kernel:
+def _encode_window_for(dim: int, window: int, tiled: bool = False, prefetch: bool = False) -> wp.Kernel:
     """The window update compiled for one (dim, window): its own small Warp module (built once per
     process, then served by the kernel cache). Closure constants make the loops unroll.
 
@@ -221,9 +221,60 @@ def _encode_window_for(dim: int, window: int, tiled: bool = False) -> wp.Kernel:
     wp.launch_tiled). A thread's state is dim consecutive floats, so thread-per-row stores leave
     each store instruction of a warp scattered over 32 * dim floats (dim partial writes per line);
     the tile's store writes the block's rows as one contiguous run instead. Same math, same bits.
+
+    ``prefetch``: load the whole ring column (the T-1 slots, all of which the update reads) before
+    the control word is known, and pick each age's slot from registers. The default loads slot
+    ``head - a`` for age a, an address that waits for the control word's load: two memory round
+    trips per thread, one with the prefetch, for T-1 selects per age. Same values, same bits.
     """
     nhist = window - 1
     column, table = _window_types(dim, window)
+    ring_column = wp.types.vector(length=max(nhist, 1), dtype=wp.float32)
+
+    @wp.func
+    def load_ring(ring_out: wp.array2d(dtype=wp.float32), i: int) -> ring_column:
+        """The ring column of (env, channel) i, slot by slot (prefetch), or nothing."""
+        raw = ring_column()
+        if wp.static(prefetch and nhist > 0):
+            for s in range(nhist):
+                raw[s] = ring_out[s, i]
+        return raw
+
+    @wp.func
+    def ring_value(ring_out: wp.array2d(dtype=wp.float32), i: int, raw: ring_column, slot: int) -> wp.float32:
+        """Slot ``slot`` of the ring column: from the prefetched registers, or loaded now."""
+        if wp.static(prefetch):
+            r = raw[0]
+            for s in range(1, nhist):
+                if slot == s:
+                    r = raw[s]
+            return r
+        # The clamp is a no-op that lets the compiler drop the negative-index wrap.
+        return ring_out[wp.max(slot, 0), i]
+
+    @wp.func
+    def window_sum(
+        y: wp.float32,
+        W: table,
+        zero: wp.float32,
+        head: int,
+        ring_out: wp.array2d(dtype=wp.float32),
+        i: int,
+        raw: ring_column,
+    ) -> column:
+        """sum_a W[:, a] o_{t-a} for o_t = y and the ring column's older observations."""
+        acc = column()
+        for j in range(dim):
+            acc[j] = W[j, 0] * y + zero
+        slot = head
+        for a in range(1, window):
+            slot -= 1
+            if slot < 0:
+                slot += nhist
+            r = ring_value(ring_out, i, raw, slot)
+            for j in range(dim):
+                acc[j] = acc[j] + W[j, a] * r
+        return acc
 
     @wp.func
     def advance(
@@ -237,28 +288,22 @@ def _encode_window_for(dim: int, window: int, tiled: bool = False) -> wp.Kernel:
         ctrl_out: wp.array(dtype=wp.uint16),
     ) -> column:
         """One step of (env, channel) ``i``: updates its ring and control word, returns its state."""
+        raw = load_ring(ring_out, i)
         y = obs[i]
         word = int(ctrl_out[i])
         head = word & _HEAD_MASK
         acc = column()
+        if wp.static(prefetch):
+            # The sum runs on the reset path too and is dropped there: were it only on the other
+            # path, the compiler would sink the prefetch loads behind the control word's branch.
+            acc = window_sum(y, weights[0], zero, head, ring_out, i, raw)
         if word & _RESET_BIT:
             fill = y * reset_fill
             for a in range(nhist):
                 ring_out[a, i] = fill
             acc = reset_weights[0] * y
-        else:
-            W = weights[0]
-            for j in range(dim):
-                acc[j] = W[j, 0] * y + zero
-            slot = head
-            for a in range(1, window):
-                slot -= 1
-                if slot < 0:
-                    slot += nhist
-                # The clamp is a no-op that lets the compiler drop the negative-index wrap.
-                r = ring_out[wp.max(slot, 0), i]
-                for j in range(dim):
-                    acc[j] = acc[j] + W[j, a] * r
+        elif wp.static(not prefetch):
+            acc = window_sum(y, weights[0], zero, head, ring_out, i, raw)
         if nhist > 0:
             # The oldest observation has just been used for the last time: o_t takes its slot.
             ring_out[head, i] = y
@@ -470,6 +515,7 @@ class _WindowLauncher:
     where it makes the stores contiguous, not on the CPU, whose blocks are one thread unless
     ``wp.config.enable_cpu_blocks`` is set (the tests set it to run the tiled kernel there).
     ``block_dim``: threads per block of the tiled kernel (one on the CPU without CPU blocks).
+    ``prefetch``: load the ring column before the control word (_encode_window_for).
     """
 
     def __init__(
@@ -482,6 +528,7 @@ class _WindowLauncher:
         state_out: wp.array,
         tiled: bool | None = None,
         block_dim: int = TILE_BLOCK,
+        prefetch: bool = False,
     ):
         dim, window = weights.shape
         device = state_out.device
@@ -489,7 +536,10 @@ class _WindowLauncher:
         self.tiled = device.is_cuda if tiled is None else bool(tiled)
         if device.is_cpu and not wp.config.enable_cpu_blocks:
             block_dim = 1
-        self.kernel = _encode_window_for(dim, window, self.tiled) if unrolls(dim, window) else None
+        self.prefetch = bool(prefetch)
+        self.kernel = (
+            _encode_window_for(dim, window, self.tiled, self.prefetch) if unrolls(dim, window) else None
+        )
         if self.kernel is not None:
             column, table = _window_types(dim, window)
             size = ctrl_out.size  # num_envs * num_channels

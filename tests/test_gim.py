@@ -356,27 +356,38 @@ def _bits(a: wp.array) -> np.ndarray:
     return a.numpy().view(np.uint8)
 
 
-def _tiled_observer(num_envs, channels, block_dim, **kw) -> GIMObserver:
+def _tiled_observer(num_envs, channels, block_dim, tiled=True, prefetch=False, **kw) -> GIMObserver:
     """An observer whose updates run the tiled window kernel with blocks of block_dim threads
-    (on the CPU too: the caller sets wp.config.enable_cpu_blocks)."""
+    (on the CPU too: the caller sets wp.config.enable_cpu_blocks), or the thread-store kernel
+    (tiled=False); prefetch: the variant that loads the ring column before the control word."""
     ob = GIMObserver(num_envs, channels, **kw)
     ob._window = _WindowLauncher(
-        ob.weights, ob._reset_weights, ob._reset_fill, ob._ring, ob._ctrl, ob._state, True, block_dim
+        ob.weights,
+        ob._reset_weights,
+        ob._reset_fill,
+        ob._ring,
+        ob._ctrl,
+        ob._state,
+        tiled,
+        block_dim,
+        prefetch,
     )
     return ob
 
 
 def _compare_with_generic(device, num_envs, dim, window, mode, steps, channels=5, block_dim=8):
     """Run the observer, encode_window, the tiled kernel (blocks of block_dim threads: the last
-    one partly past the arrays unless block_dim divides num_envs * channels) and the generic
-    kernel side by side on random obs and resets (all envs at once half-way, random envs right
-    after, some restarted twice in a row, and at random steps), checking the saved arrays bit for
-    bit after every step."""
+    one partly past the arrays unless block_dim divides num_envs * channels), both stores with the
+    ring prefetch, and the generic kernel side by side on random obs and resets (all envs at once
+    half-way, random envs right after, some restarted twice in a row, and at random steps),
+    checking the saved arrays bit for bit after every step."""
     rng = np.random.default_rng(100 * window + 10 * dim + num_envs)
     ys = _random_obs(rng, steps, num_envs, channels)
     kw = {"dim": dim, "window": window, "device": device, "reset_mode": mode}
     new, launcher, ref = (GIMObserver(num_envs, channels, **kw) for _ in range(3))
     tiled = _tiled_observer(num_envs, channels, block_dim, **kw)
+    prefetched = [_tiled_observer(num_envs, channels, block_dim, t, True, **kw) for t in (True, False)]
+    kernels = (new, launcher, tiled, *prefetched)
     tdev = wp.device_to_torch(new.device)
     buf = torch.zeros((num_envs, channels), device=tdev)
     for t in range(steps):
@@ -387,18 +398,19 @@ def _compare_with_generic(device, num_envs, dim, window, mode, steps, channels=5
         else:
             mask = None
         if mask is not None:
-            for ob in (new, launcher, tiled, ref):
+            for ob in (*kernels, ref):
                 ob.reset(torch.from_numpy(mask).to(tdev))
         buf.copy_(torch.from_numpy(ys[t]))
-        new.update(buf)
-        _step_launcher(launcher, buf)
-        tiled.update(buf)
+        for ob in kernels:
+            if ob is launcher:
+                _step_launcher(launcher, buf)
+            else:
+                ob.update(buf)
         _step_per_channel(ref, buf)
         for name in ("_state", "_ring", "_ctrl"):
             expected = _bits(getattr(ref, name))
-            assert np.array_equal(_bits(getattr(new, name)), expected), (name, t)
-            assert np.array_equal(_bits(getattr(launcher, name)), expected), (name, t)
-            assert np.array_equal(_bits(getattr(tiled, name)), expected), (name, t)
+            for k, ob in enumerate(kernels):
+                assert np.array_equal(_bits(getattr(ob, name)), expected), (name, t, k)
     return ys, new
 
 
