@@ -16,6 +16,7 @@
 #   part 9: part 8's learning half after the sample fix (afcd921), then bench_gim at 16384 / 65536
 #   part 10: env throughput with and without the heightfield contact guard, and the kernel profile
 #   part 11: parts 9 and 10 cut to one call of under 10 minutes (no rsl-rl loop, bench_gim, profile)
+#   part 12: bench_gim at 4096 / 16384 / 65536 with the ring-prefetch kernels, then the cold and warm start-up at 4096
 #   part 7: part 6 in under 10 minutes, with the tiled GIM kernel (bench_gim times the
 #           thread-store one beside it) and TF32 matmuls on top of the graph replay
 set -u
@@ -101,6 +102,10 @@ if [ "$part" = 11 ]; then  # parts 9 and 10 for one call of under 10 minutes (co
   run bench_learning11_graph 80 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco ppo --cuda-graph --json-out "$out/bench_learning11_graph.json"
   run bench11 120 python -m gimwarp.bench --device cuda --num-envs 4096 16384 --steps 100 --no-startup --json-out "$out/bench11.json"
   run bench11_noguard 80 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 100 --no-startup --no-hfield-guard --json-out "$out/bench11_noguard.json"
+fi
+if [ "$part" = 12 ]; then  # issue 4's table with the ring prefetch beside the default, then issue 5's cold start-up
+  run bench_gim12 220 python -m kernels.bench_gim --device cuda --physics-mjcf assets/go2/go2.xml --num-envs 4096 16384 65536
+  run startup12 200 python -m gimwarp.bench --device cuda --num-envs 256 --steps 5 --json-out "$out/startup12.json"
 fi
 if [ "$part" = 10 ]; then  # the heightfield guard's cost (b6f434b) and the env table on its code, ~5 minutes cold
   run bench10 200 python -m gimwarp.bench --device cuda --num-envs 4096 16384 --steps 150 --no-startup --json-out "$out/bench10.json"
