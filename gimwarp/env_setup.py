@@ -90,6 +90,10 @@ class EnvSetupMixin:
         self.hfield_guard_size = guard_size = wp.array(size, dtype=wp.vec2)
         """(ngeom,) (radius, half-length) of the guarded geoms, 0 for the others."""
 
+        self.hfield_suspects = suspects = wp.zeros(self.d.contact.dist.shape[0], dtype=int)
+        """The guard's scratch queue of contacts for its full prism search, and its length."""
+        self.hfield_nsuspect = nsuspect = wp.zeros(1, dtype=int)
+
         def guard(m, d):
             c = d.contact
             hfield_contacts.correct_hfield_contacts(
@@ -107,6 +111,8 @@ class EnvSetupMixin:
                 c.pos,
                 c.frame,
                 c.type,
+                suspects,
+                nsuspect,
                 self.hfield_faults,
             )
 

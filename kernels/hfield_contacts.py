@@ -132,8 +132,39 @@ def _depth_under(hfield: HeightField, q: wp.vec3, p0: wp.vec3, p1: wp.vec3, radi
     return _prism_contact(p0, p1, radius, a, b, e, -hfield.size[3]).depth
 
 
+@wp.func
+def _guarded_axis(
+    hfield: HeightField,
+    hfield_geom: int,
+    guard_size: wp.array(dtype=wp.vec2),
+    geom_xpos: wp.array2d(dtype=wp.vec3),
+    geom_xmat: wp.array2d(dtype=wp.mat33),
+    g: wp.vec2i,
+    worldid: int,
+):
+    """(robot geom, axis ends p0 and p1 in the field's frame, radius) of a contact between geoms g;
+    radius 0: not a guarded geom's contact with the field."""
+    other = int(-1)
+    if g[0] == hfield_geom:
+        other = g[1]
+    elif g[1] == hfield_geom:
+        other = g[0]
+    radius = float(0.0)
+    p0 = wp.vec3()
+    p1 = wp.vec3()
+    if other >= 0:
+        size = guard_size[other]
+        radius = size[0]
+        centre = geom_xpos[worldid, other] - hfield.pos  # the field's frame: unrotated, at its centre
+        rot = geom_xmat[worldid, other]
+        half = wp.vec3(rot[0, 2], rot[1, 2], rot[2, 2]) * size[1]
+        p0 = centre - half
+        p1 = centre + half
+    return other, p0, p1, radius
+
+
 @wp.kernel
-def _correct_contacts(
+def _screen_contacts(
     # in
     hfield: HeightField,
     hfield_geom: int,
@@ -142,6 +173,44 @@ def _correct_contacts(
     geom_xpos: wp.array2d(dtype=wp.vec3),
     geom_xmat: wp.array2d(dtype=wp.mat33),
     nacon: wp.array(dtype=int),
+    contact_geom: wp.array(dtype=wp.vec2i),
+    contact_worldid: wp.array(dtype=int),
+    contact_dist: wp.array(dtype=float),
+    contact_type: wp.array(dtype=int),
+    # out
+    suspects_out: wp.array(dtype=int),
+    nsuspect_out: wp.array(dtype=int),
+):
+    conid = wp.tid()
+    if conid >= nacon[0]:
+        return
+    if not (contact_type[conid] & _CONSTRAINT):
+        return
+    other, p0, p1, radius = _guarded_axis(
+        hfield, hfield_geom, guard_size, geom_xpos, geom_xmat, contact_geom[conid], contact_worldid[conid]
+    )
+    if radius <= 0.0:
+        return
+    # no deeper than a prism under the geom (<= the deepest): sound, the same verdict as the search
+    bound = _depth_under(hfield, p0, p0, p1, radius)
+    if guard_size[other][1] > 0.0:
+        bound = wp.max(bound, _depth_under(hfield, p1, p0, p1, radius))
+    if -contact_dist[conid] <= bound + tolerance:
+        return
+    suspects_out[wp.atomic_add(nsuspect_out, 0, 1)] = conid
+
+
+@wp.kernel
+def _correct_suspects(
+    # in
+    hfield: HeightField,
+    hfield_geom: int,
+    guard_size: wp.array(dtype=wp.vec2),
+    tolerance: float,
+    geom_xpos: wp.array2d(dtype=wp.vec3),
+    geom_xmat: wp.array2d(dtype=wp.mat33),
+    suspects: wp.array(dtype=int),
+    nsuspect: wp.array(dtype=int),
     contact_geom: wp.array(dtype=wp.vec2i),
     contact_worldid: wp.array(dtype=int),
     contact_geomcollisionid: wp.array(dtype=int),
@@ -153,35 +222,14 @@ def _correct_contacts(
     # out
     corrected_out: wp.array(dtype=int),
 ):
-    conid = wp.tid()
-    if conid >= nacon[0]:
+    k = wp.tid()
+    if k >= nsuspect[0]:
         return
-    if not (contact_type[conid] & _CONSTRAINT):
-        return
+    conid = suspects[k]
     g = contact_geom[conid]
-    other = int(-1)
-    if g[0] == hfield_geom:
-        other = g[1]
-    elif g[1] == hfield_geom:
-        other = g[0]
-    if other < 0:
-        return
-    size = guard_size[other]
-    radius = size[0]
-    if radius <= 0.0:
-        return
-    worldid = contact_worldid[conid]
-    centre = geom_xpos[worldid, other] - hfield.pos  # the field's frame: unrotated, at its centre
-    rot = geom_xmat[worldid, other]
-    half = wp.vec3(rot[0, 2], rot[1, 2], rot[2, 2]) * size[1]
-    p0 = centre - half
-    p1 = centre + half
-    # no deeper than a prism under the geom (<= the deepest): sound, the same verdict as the search
-    bound = _depth_under(hfield, p0, p0, p1, radius)
-    if size[1] > 0.0:
-        bound = wp.max(bound, _depth_under(hfield, p1, p0, p1, radius))
-    if -contact_dist[conid] <= bound + tolerance:
-        return
+    _other, p0, p1, radius = _guarded_axis(
+        hfield, hfield_geom, guard_size, geom_xpos, geom_xmat, g, contact_worldid[conid]
+    )
     deepest = deepest_prism_contact(hfield, p0, p1, radius)
     depth = deepest.depth
     if -contact_dist[conid] <= depth + tolerance:
@@ -213,10 +261,18 @@ def correct_hfield_contacts(
     contact_pos: wp.array,
     contact_frame: wp.array,
     contact_type: wp.array,
+    suspects: wp.array,
+    nsuspect: wp.array,
     corrected_out: wp.array,
 ):
     """Rebuild the heightfield contacts of spheres and capsules that are deeper than any prism
     allows, in place.
+
+    Two launches: every contact is screened against the prism under its geom (a lower bound of the
+    deepest prism contact, enough to clear almost all of them), and the suspects, queued densely,
+    get the full search. In one launch a warp of 32 contact threads waits for its slowest: at ~4 %
+    suspects, 42-46 % of the warps ran a search (scripts/probe_guard_search.py); queued, a warp's
+    threads all search.
 
     Args:
       hfield: the terrain heightfield (unrotated geom).
@@ -230,22 +286,27 @@ def correct_hfield_contacts(
         index of the contact within its pair (0: the pair's deepest).
       contact_dist, contact_pos, contact_frame, contact_type: d.contact's fields, rewritten for the
         faulty contacts only (see the module docstring).
+      suspects, nsuspect: scratch, (len(contact_dist),) and (1,) int: the queue of contacts for the
+        full search and its length.
       corrected_out: (1,) counter, incremented once per faulty contact (rebuilt or switched off).
     """
+    capacity = contact_dist.shape[0]
+    if suspects.shape[0] < capacity or nsuspect.shape[0] != 1:
+        raise ValueError(
+            f"correct_hfield_contacts: suspects needs >= {capacity} entries and nsuspect 1 "
+            f"(got {suspects.shape[0]} and {nsuspect.shape[0]})"
+        )
+    pose = [hfield, int(hfield_geom), guard_size, float(tolerance), geom_xpos, geom_xmat]
+    nsuspect.zero_()
     wp.launch(
-        _correct_contacts,
-        dim=contact_dist.shape[0],
-        inputs=[
-            hfield,
-            int(hfield_geom),
-            guard_size,
-            float(tolerance),
-            geom_xpos,
-            geom_xmat,
-            nacon,
-            contact_geom,
-            contact_worldid,
-            contact_geomcollisionid,
-        ],
+        _screen_contacts,
+        dim=capacity,
+        inputs=[*pose, nacon, contact_geom, contact_worldid, contact_dist, contact_type],
+        outputs=[suspects, nsuspect],
+    )
+    wp.launch(
+        _correct_suspects,
+        dim=capacity,
+        inputs=[*pose, suspects, nsuspect, contact_geom, contact_worldid, contact_geomcollisionid],
         outputs=[contact_dist, contact_pos, contact_frame, contact_type, corrected_out],
     )

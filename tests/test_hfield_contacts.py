@@ -137,12 +137,17 @@ def _guard(m: mujoco.MjModel, mm, counter: wp.array):
     )
     size = wp.array(size, dtype=wp.vec2)
     hf = _hfield(m, mm.hfield_data)
+    queue = {}
 
     def run(_, d):
         c = d.contact
+        if "suspects" not in queue:  # the guard's scratch, sized by the contact capacity
+            queue["suspects"] = wp.zeros(c.dist.shape[0], dtype=int)
+            queue["nsuspect"] = wp.zeros(1, dtype=int)
         hc.correct_hfield_contacts(
             hf, 0, size, hc.TOLERANCE, d.geom_xpos, d.geom_xmat, d.nacon, c.geom, c.worldid,
-            c.geomcollisionid, c.dist, c.pos, c.frame, c.type, counter,
+            c.geomcollisionid, c.dist, c.pos, c.frame, c.type, queue["suspects"], queue["nsuspect"],
+            counter,
         )  # fmt: skip
 
     return run
@@ -274,6 +279,21 @@ def test_injected_faults_either_order_of_the_pair(steep):
     sign = np.where(np.arange(n) < n // 2, -1.0, 1.0)[first, None]
     np.testing.assert_allclose(frame[first, 0], sign * c_normal[w[first]], atol=1e-4)
     assert (kind[first] & 1 == 1).all() and (kind[~first] & 1 == 0).all()
+
+
+def test_guard_queue_must_hold_every_contact(steep):
+    m, _ = steep
+    mm = mjw.put_model(m)
+    d = mjw.put_data(m, mujoco.MjData(m), nworld=2, nconmax=32, njmax=64)
+    c, hf = d.contact, _hfield(m, mm.hfield_data)
+    size, counter = wp.zeros(m.ngeom, dtype=wp.vec2), wp.zeros(1, dtype=int)
+    for suspects, nsuspect in ((c.dist.shape[0] - 1, 1), (c.dist.shape[0], 2)):
+        with pytest.raises(ValueError, match=f"suspects needs >= {c.dist.shape[0]} entries and nsuspect 1"):
+            hc.correct_hfield_contacts(
+                hf, 0, size, hc.TOLERANCE, d.geom_xpos, d.geom_xmat, d.nacon, c.geom, c.worldid,
+                c.geomcollisionid, c.dist, c.pos, c.frame, c.type, wp.zeros(suspects, dtype=int),
+                wp.zeros(nsuspect, dtype=int), counter,
+            )  # fmt: skip
 
 
 def _nearest_on_triangle_np(p, a, b, c):
