@@ -97,12 +97,12 @@ if [ "$part" = 9 ]; then  # the graph replay once rsl-rl's unused action sample 
   run bench_gim9 150 python -m kernels.bench_gim --device cuda --physics-mjcf assets/go2/go2.xml --num-envs 16384 65536
 fi
 if [ "$part" = 11 ]; then  # the guard's cost (queued search), graph tests, Table IV; one call of under 10 minutes cold
-  run bench11 90 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 100 --no-startup --json-out "$out/bench11.json"
+  run bench11 180 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 100 --no-startup --json-out "$out/bench11.json"
   run bench11_noguard 60 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 100 --no-startup --no-hfield-guard --json-out "$out/bench11_noguard.json"
-  run gpu_tests11 90 python -m pytest -q -p no:cacheprovider gpu_tests/test_ppo_cuda.py gpu_tests/test_capture_gim.py
-  run bench_learning11_graph 100 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco ppo --cuda-graph --json-out "$out/bench_learning11_graph.json"
+  run gpu_tests11 80 python -m pytest -q -p no:cacheprovider gpu_tests/test_ppo_cuda.py gpu_tests/test_capture_gim.py
+  run bench_learning11_graph 90 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco ppo --cuda-graph --json-out "$out/bench_learning11_graph.json"
   run bench_learning11_tf32 60 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco ppo --cuda-graph --tf32 --json-out "$out/bench_learning11_tf32.json"
-  run bench_learning11 120 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco ppo --json-out "$out/bench_learning11.json"
+  run bench_learning11 90 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco --json-out "$out/bench_learning11.json"
 fi
 if [ "$part" = 12 ]; then  # issue 4's table with the ring prefetch beside the default, then issue 5's cold start-up
   run bench_gim12 220 python -m kernels.bench_gim --device cuda --physics-mjcf assets/go2/go2.xml --num-envs 4096 16384 65536
