@@ -90,9 +90,10 @@ class EnvSetupMixin:
         self.hfield_guard_size = guard_size = wp.array(size, dtype=wp.vec2)
         """(ngeom,) (radius, half-length) of the guarded geoms, 0 for the others."""
 
-        self.hfield_suspects = suspects = wp.zeros(self.d.contact.dist.shape[0], dtype=int)
-        """The guard's scratch queue of contacts for its full prism search, and its length."""
-        self.hfield_nsuspect = nsuspect = wp.zeros(1, dtype=int)
+        # scratch: the queue of contacts for the full prism search and its length (not env state:
+        # the closure holds them, so checkpoints neither save nor expect them)
+        suspects = wp.zeros(self.d.contact.dist.shape[0], dtype=int)
+        nsuspect = wp.zeros(1, dtype=int)
 
         def guard(m, d):
             c = d.contact
