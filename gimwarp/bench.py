@@ -52,6 +52,10 @@ class BenchConfig:
     hfield_guard: bool = True
     """sim.guard_hfield_contacts (kernels/hfield_contacts.py, inside every physics step); off
     measures its cost. The raw-physics ceiling never runs it."""
+    project_hfield_collision: bool = False
+    """sim.project_hfield_collision: the feet and legs collide with the terrain by the project's
+    prism contacts (kernels/hfield_collision.py) instead of MuJoCo Warp's. The raw ceiling stays
+    MuJoCo Warp's own collision of every geom (a second model of the same randomisation)."""
     resolution: float | None = None
     """Heightfield sample spacing of the grid in m; None: the config's (0.05). Measures its cost."""
     nconmax: int | None = None
@@ -105,6 +109,7 @@ def env_config(
     njmax: int | None = None,
     compile_workers: int | None = None,
     hfield_guard: bool = True,
+    project_hfield_collision: bool = False,
 ) -> EnvConfig:
     cfg = EnvConfig(num_envs=num_envs)
     grid = cfg.terrain.grid
@@ -115,6 +120,7 @@ def env_config(
         leg_collisions=leg_collisions,
         compile_workers=compile_workers,
         guard_hfield_contacts=hfield_guard,
+        project_hfield_collision=project_hfield_collision,
     )
     if nconmax is not None:
         sim = dataclasses.replace(sim, nconmax=nconmax)
@@ -157,10 +163,21 @@ def measure(
     njmax: int | None = None,
     compile_workers: int | None = None,
     hfield_guard: bool = True,
+    project_hfield_collision: bool = False,
 ) -> dict:
     """One row of the table."""
     t0 = time.perf_counter()
-    cfg = env_config(num_envs, terrain, legs, resolution, nconmax, njmax, compile_workers, hfield_guard)
+    cfg = env_config(
+        num_envs,
+        terrain,
+        legs,
+        resolution,
+        nconmax,
+        njmax,
+        compile_workers,
+        hfield_guard,
+        project_hfield_collision,
+    )
     env = Go2Env(cfg, device=device)
     build = time.perf_counter() - t0
     dev = env.wp_device
@@ -200,14 +217,17 @@ def measure(
     # 3. Raw physics ceiling: decimation x mujoco_warp.step alone (no PD kernel), replayed on the
     # env's own states (interleaved with env steps, which keep resetting fallen robots), so the
     # contact load is the one the env sees. MuJoCo Warp alone: the project's heightfield guard (its
-    # contactfilter callback) is off while the ceiling runs or is captured.
+    # contactfilter callback) is off while the ceiling runs or is captured; with the project's
+    # heightfield collision the ceiling runs a model with all of MuJoCo Warp's collision instead.
+    raw_m = env.put_physics_model(mujoco_warp_collision=True) if env.project_collided else env.m
+
     def raw():
-        guard, env.m.callback.contactfilter = env.m.callback.contactfilter, None
+        guard, raw_m.callback.contactfilter = raw_m.callback.contactfilter, None
         try:
             for _ in range(env.cfg.sim.decimation):
-                mjw.step(env.m, env.d)
+                mjw.step(raw_m, env.d)
         finally:
-            env.m.callback.contactfilter = guard
+            raw_m.callback.contactfilter = guard
 
     with wp.ScopedDevice(dev):
         raw_fn = _graph_or_call(raw, dev)
@@ -273,6 +293,7 @@ def main(cfg: BenchConfig) -> list[dict]:
         f"gimwarp.bench  device {device} ({device.name})  warp {wp.__version__}  "
         f"mujoco_warp {mjw.__version__}  torch {torch.__version__}  terrain {cfg.terrain}  "
         f"steps {cfg.steps}  leg collisions {cfg.leg_collisions}  hfield guard {cfg.hfield_guard}  "
+        f"project hfield collision {cfg.project_hfield_collision}  "
         f"resolution {cfg.resolution or 'default'}  "
         f"nconmax {cfg.nconmax or 'default'}  njmax {cfg.njmax or 'default'}"
     )
@@ -290,6 +311,7 @@ def main(cfg: BenchConfig) -> list[dict]:
             cfg.njmax,
             cfg.compile_workers,
             cfg.hfield_guard,
+            cfg.project_hfield_collision,
         )
         rows.append(row)
         print(

@@ -38,6 +38,10 @@ class SimConfig:
     prism (kernels/hfield_contacts.py, a contactfilter callback inside every physics step). Counted
     in Robustness/hfield_contacts_rebuilt. Off: such a contact fires the foot out of the ground and
     the env diverges."""
+    project_hfield_collision: bool = False
+    """Collide the feet and leg capsules with the terrain by the project's closed-form prism
+    contacts (kernels/hfield_collision.py: C MuJoCo's contacts, the 4 deepest per pair) instead of
+    MuJoCo Warp's GJK/EPA heightfield collision; the guard is then not needed and not installed."""
     compile_workers: int | None = None
     """Threads that compile the Warp modules of the first reset and step in parallel when the env
     is built (gimwarp.precompile); 1: Warp's own one-at-a-time compile at each module's first

@@ -14,7 +14,7 @@ import warp as wp
 from tensordict import TensorDict
 
 from assets import go2
-from kernels import hfield_contacts, observations, randomisation, resets, rewards, state
+from kernels import hfield_collision, hfield_contacts, observations, randomisation, resets, rewards, state
 from kernels.gim import GIMObserver
 
 
@@ -23,31 +23,20 @@ class EnvSetupMixin:
 
     def _build_model(self):
         cfg, mjm, n = self.cfg, self.mjm, self.num_envs
-        batch = {"geom_friction": n, "body_mass": n, "body_ipos": n}
-        self.m = mjw.put_model(mjm, batch_sizes=batch)
-        # Printing stays on only for the shared contact buffer running full (a sizing problem of the
-        # whole run). A few Newton iterations are a deliberate budget (go2.xml), and per-world
-        # overflows are detected, reset and counted by the termination kernel instead.
-        self.m.opt.warn_overflow = int(mjw.OverflowType.BROADPHASE | mjw.OverflowType.NARROWPHASE)
         self.d = mjw.make_data(mjm, nworld=n, nconmax=cfg.sim.nconmax, njmax=cfg.sim.njmax)
         sc = self.scene
         self.base_body = mjm.body(go2.BASE_BODY).id
-        robot_geoms = np.array([g for g in range(mjm.ngeom) if mjm.geom_bodyid[g] != 0], dtype=np.int32)
-        dr = cfg.domain_rand
-        randomisation.randomise_model(
-            cfg.seed,
-            self.base_body,
-            wp.array(robot_geoms, dtype=int),
-            dr.friction,
-            dr.payload,
-            dr.com_offset,
-            float(mjm.body_mass[self.base_body]),
-            wp.vec3(*mjm.body_ipos[self.base_body]),
-            self.m.geom_friction,
-            self.m.body_mass,
-            self.m.body_ipos,
-        )
-        mjw.set_const(self.m, self.d)  # subtree masses and inverse weights follow the new rows
+        # the feet and legs that collide with the terrain (contype / conaffinity: not the legs
+        # without sim.leg_collisions); with sim.project_hfield_collision the project collides them
+        terrain = sc.terrain_geom
+        colliding = [
+            mjm.geom(name).id
+            for name in (*go2.FOOT_GEOMS, *go2.LEG_COLLISION_GEOMS)
+            if (mjm.geom_contype[mjm.geom(name).id] & mjm.geom_conaffinity[terrain])
+            or (mjm.geom_contype[terrain] & mjm.geom_conaffinity[mjm.geom(name).id])
+        ]
+        self.project_collided = colliding if cfg.sim.project_hfield_collision else []
+        self.m = self.put_physics_model()
         self.hfield = observations.HeightField()
         self.hfield.data = self.m.hfield_data
         self.hfield.adr = int(mjm.hfield_adr[sc.hfield_id])
@@ -63,31 +52,94 @@ class EnvSetupMixin:
         for k, g in enumerate(go2.LEG_COLLISION_GEOMS):
             role[mjm.geom(g).id] = int(state.GEOM_ROLE_LEG) + k
         self.geom_role = wp.array(role, dtype=int)
-        if cfg.sim.guard_hfield_contacts:
+        if cfg.sim.project_hfield_collision:
+            self._install_hfield_collision()
+        elif cfg.sim.guard_hfield_contacts:
             self._install_hfield_guard()
 
-    def _install_hfield_guard(self):
-        """MuJoCo Warp's contactfilter callback (end of collision, before the constraints) rebuilds
-        the faulty foot and leg contacts with the terrain: kernels/hfield_contacts.py."""
+    def put_physics_model(self, mujoco_warp_collision: bool = False):
+        """The env's MuJoCo Warp model: put_model with the batched fields, the domain randomisation
+        of cfg.seed (the same every call) and set_const. The geoms in self.project_collided are
+        left out of MuJoCo Warp's collision (zero contype / conaffinity while put_model builds its
+        pair filter), unless ``mujoco_warp_collision`` (all of MuJoCo Warp's collision: the raw
+        ceiling of gimwarp.bench)."""
+        cfg, mjm, n = self.cfg, self.mjm, self.num_envs
+        out = [] if mujoco_warp_collision else self.project_collided
+        saved = mjm.geom_contype[out].copy(), mjm.geom_conaffinity[out].copy()
+        mjm.geom_contype[out], mjm.geom_conaffinity[out] = 0, 0
+        try:
+            m = mjw.put_model(mjm, batch_sizes={"geom_friction": n, "body_mass": n, "body_ipos": n})
+        finally:
+            mjm.geom_contype[out], mjm.geom_conaffinity[out] = saved
+        # Printing stays on only for the shared contact buffer running full (a sizing problem of the
+        # whole run). A few Newton iterations are a deliberate budget (go2.xml), and per-world
+        # overflows are detected, reset and counted by the termination kernel instead.
+        m.opt.warn_overflow = int(mjw.OverflowType.BROADPHASE | mjw.OverflowType.NARROWPHASE)
+        robot_geoms = np.array([g for g in range(mjm.ngeom) if mjm.geom_bodyid[g] != 0], dtype=np.int32)
+        dr = cfg.domain_rand
+        randomisation.randomise_model(
+            cfg.seed,
+            self.base_body,
+            wp.array(robot_geoms, dtype=int),
+            dr.friction,
+            dr.payload,
+            dr.com_offset,
+            float(mjm.body_mass[self.base_body]),
+            wp.vec3(*mjm.body_ipos[self.base_body]),
+            m.geom_friction,
+            m.body_mass,
+            m.body_ipos,
+        )
+        mjw.set_const(m, self.d)  # subtree masses and inverse weights follow the new rows
+        return m
+
+    def _hfield_geom_sizes(self, geoms) -> wp.array:
+        """(ngeom,) (radius, half-length) of the named sphere / capsule geoms, 0 for the others;
+        a clear error for another type, or for a non-zero margin or gap (the exact prism contacts
+        assume none), or a rotated terrain."""
         mjm, terrain = self.mjm, self.scene.terrain_geom
         size = np.zeros((mjm.ngeom, 2), dtype=np.float32)
         sphere, capsule = int(mujoco.mjtGeom.mjGEOM_SPHERE), int(mujoco.mjtGeom.mjGEOM_CAPSULE)
-        for name in (*go2.FOOT_GEOMS, *go2.LEG_COLLISION_GEOMS):
-            g = mjm.geom(name).id
+        for g in geoms:
+            name = mjm.geom(g).name
             if mjm.geom_type[g] not in (sphere, capsule):
                 raise ValueError(
-                    f"sim.guard_hfield_contacts: geom {name!r} is neither a sphere nor a capsule"
+                    f"sim.guard_hfield_contacts / sim.project_hfield_collision: geom {name!r} is neither "
+                    "a sphere nor a capsule"
                 )
             size[g] = mjm.geom_size[g, 0], mjm.geom_size[g, 1] if mjm.geom_type[g] == capsule else 0.0
         for g in [terrain, *np.flatnonzero(size[:, 0])]:
             if mjm.geom_margin[g] != 0.0 or mjm.geom_gap[g] != 0.0:
                 raise ValueError(
-                    f"sim.guard_hfield_contacts needs geom_margin and geom_gap 0 on geom {mjm.geom(g).name!r}"
-                    f" (has {mjm.geom_margin[g]}, {mjm.geom_gap[g]}); set sim.guard_hfield_contacts=False"
+                    f"sim.guard_hfield_contacts / sim.project_hfield_collision need geom_margin and "
+                    f"geom_gap 0 on geom {mjm.geom(g).name!r} (has {mjm.geom_margin[g]}, "
+                    f"{mjm.geom_gap[g]}); set both False"
                 )
         if not np.allclose(mjm.geom_quat[terrain], [1.0, 0.0, 0.0, 0.0]):
-            raise ValueError("sim.guard_hfield_contacts needs an unrotated terrain geom")
-        self.hfield_guard_size = guard_size = wp.array(size, dtype=wp.vec2)
+            raise ValueError(
+                "sim.guard_hfield_contacts / sim.project_hfield_collision need an unrotated terrain geom"
+            )
+        return wp.array(size, dtype=wp.vec2)
+
+    def _install_hfield_collision(self):
+        """MuJoCo Warp's contactfilter callback (end of collision) adds the feet's and legs'
+        contacts with the terrain, computed by kernels/hfield_collision.py."""
+        terrain = self.scene.terrain_geom
+        self.hfield_guard_size = size = self._hfield_geom_sizes(self.project_collided)
+        """(ngeom,) (radius, half-length) of the project-collided geoms, 0 for the others."""
+        geoms = wp.array(self.project_collided, dtype=int)
+
+        def collide(m, d):
+            hfield_collision.collide_hfield(m, d, self.hfield, terrain, geoms, size)
+
+        self.m.callback.contactfilter = collide
+
+    def _install_hfield_guard(self):
+        """MuJoCo Warp's contactfilter callback (end of collision, before the constraints) rebuilds
+        the faulty foot and leg contacts with the terrain: kernels/hfield_contacts.py."""
+        terrain = self.scene.terrain_geom
+        names = (*go2.FOOT_GEOMS, *go2.LEG_COLLISION_GEOMS)
+        self.hfield_guard_size = guard_size = self._hfield_geom_sizes([self.mjm.geom(g).id for g in names])
         """(ngeom,) (radius, half-length) of the guarded geoms, 0 for the others."""
 
         # scratch: the queue of contacts for the full prism search and its length (not env state:
