@@ -15,7 +15,7 @@
 #   part 8: part 7 without TF32 and the 16384-env GIM row, in about 6 minutes
 #   part 9: part 8's learning half after the sample fix (afcd921), then bench_gim at 16384 / 65536
 #   part 10: env throughput with and without the heightfield contact guard, and the kernel profile
-#   part 11: the guard on / off at 4096 envs, the graph-replay tests, Table IV graph / graph + TF32 / sync-free, < 10 min
+#   part 11: the guard on / off / the project collision at 4096 envs, the graph-replay tests, Table IV graph / graph + TF32, < 10 min
 #   part 12: bench_gim at 4096 / 16384 / 65536 with the ring-prefetch kernels, then the cold and warm start-up at 4096
 #   part 7: part 6 in under 10 minutes, with the tiled GIM kernel (bench_gim times the
 #           thread-store one beside it) and TF32 matmuls on top of the graph replay
@@ -99,10 +99,10 @@ fi
 if [ "$part" = 11 ]; then  # the guard's cost (queued search), graph tests, Table IV; one call of under 10 minutes cold
   run bench11 180 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 100 --no-startup --json-out "$out/bench11.json"
   run bench11_noguard 60 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 100 --no-startup --no-hfield-guard --json-out "$out/bench11_noguard.json"
+  run bench11_project 70 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 100 --no-startup --project-hfield-collision --json-out "$out/bench11_project.json"
   run gpu_tests11 80 python -m pytest -q -p no:cacheprovider gpu_tests/test_ppo_cuda.py gpu_tests/test_capture_gim.py
   run bench_learning11_graph 90 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco ppo --cuda-graph --json-out "$out/bench_learning11_graph.json"
   run bench_learning11_tf32 60 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco ppo --cuda-graph --tf32 --json-out "$out/bench_learning11_tf32.json"
-  run bench_learning11 90 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 --variants gimloco himloco --json-out "$out/bench_learning11.json"
 fi
 if [ "$part" = 12 ]; then  # issue 4's table with the ring prefetch beside the default, then issue 5's cold start-up
   run bench_gim12 220 python -m kernels.bench_gim --device cuda --physics-mjcf assets/go2/go2.xml --num-envs 4096 16384 65536
