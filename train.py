@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import signal
 import sys
 import time
 
@@ -221,9 +222,15 @@ def setup(args: TrainArgs):
     return runner, cfg, rank
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def main(args: TrainArgs) -> str:
-    """Train; returns the final checkpoint's path (empty on ranks other than 0)."""
+    """Train; returns the final checkpoint's path (empty on ranks other than 0). Ctrl-C and
+    SIGTERM (a scheduler's pre-emption, `timeout`, `kill`) save a checkpoint before exiting."""
     runner, cfg, rank = setup(args)
+    previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
         runner.learn(num_learning_iterations=cfg.max_iterations)
     except KeyboardInterrupt:
@@ -232,6 +239,8 @@ def main(args: TrainArgs) -> str:
             runner.save(path)
             print(f"\nInterrupted: saved {path}; continue with --resume {path}", file=sys.stderr)
         raise
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     if rank > 0:
         return ""
     final = runner.checkpoint_path()

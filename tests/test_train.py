@@ -110,6 +110,30 @@ def test_time_limit_stops_after_the_iteration_that_passes_it(tmp_path):
     assert torch.load(resumed, weights_only=False)["iter"] == 2
 
 
+def test_sigterm_saves_a_checkpoint(tmp_path, monkeypatch):
+    """A SIGTERM during training (a scheduler's pre-emption) saves like Ctrl-C, the handler is
+    restored, and that checkpoint resumes."""
+    import os
+    import signal
+
+    from gimwarp.runner import GIMRunner
+
+    learn = GIMRunner.learn
+
+    def learn_then_terminated(self, num_learning_iterations, **kw):
+        learn(self, num_learning_iterations=1, **kw)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(GIMRunner, "learn", learn_then_terminated)
+    with pytest.raises(KeyboardInterrupt):
+        train.main(_args(tmp_path, max_iterations=50))
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    path = tmp_path / "gimloco" / "run" / "model_0.pt"  # after iteration 0, as a time limit saves
+    assert torch.load(path, weights_only=False)["iter"] == 0
+    monkeypatch.setattr(GIMRunner, "learn", learn)
+    assert torch.load(train.main(_args(tmp_path / "c", resume=str(path))), weights_only=False)["iter"] == 2
+
+
 @pytest.mark.parametrize(
     ("kwargs", "flag"),
     [
