@@ -29,6 +29,8 @@ import warp as wp
 
 from kernels.random import STREAM_COMMANDS, STREAM_HEADING, env_rng, scale_unit
 
+wp.set_module_options({"enable_backward": False})  # forward only: see kernels/__init__.py
+
 _FIB_HASH = wp.constant(wp.uint32(2654435769))  # round(2^32 / golden ratio)
 
 

@@ -9,6 +9,8 @@ the real robot's communication latency, 0-3 substeps in HIMloco's randomisation)
 
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})  # forward only: see kernels/__init__.py
+
 
 @wp.kernel
 def _compute_pd_torque(

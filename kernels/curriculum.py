@@ -30,6 +30,8 @@ import warp as wp
 
 from kernels.random import STREAM_CURRICULUM, env_rng
 
+wp.set_module_options({"enable_backward": False})  # forward only: see kernels/__init__.py
+
 INIT_LEVEL_STEP = wp.constant(-1)
 """Step key of the initial level draws: the per-step updates use step >= 0, so never this one."""
 

@@ -36,6 +36,8 @@ import numpy as np
 import torch
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})  # forward only: see kernels/__init__.py
+
 RESET_MODES = ("hold", "zero")
 # The window update keeps a 16-bit control word per (env, channel): the low 15 bits are the ring
 # head, the top bit is the pending-reset flag. Hence the window limit.

@@ -11,6 +11,8 @@ geom is never rotated). Points outside the field read its nearest edge.
 
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})  # forward only: see kernels/__init__.py
+
 
 @wp.func
 def hfield_height(

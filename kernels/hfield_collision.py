@@ -27,6 +27,8 @@ from mujoco_warp._src.types import vec5
 from kernels.hfield_contacts import _cell_range, _contact_frame, _prism_contact, _vertex
 from kernels.observations import HeightField
 
+wp.set_module_options({"enable_backward": False})  # forward only: see kernels/__init__.py
+
 MAX_PAIR_CONTACTS = 4
 """Contacts written per (geom, field) pair: the deepest prism contacts (MuJoCo Warp's cap too)."""
 

@@ -34,6 +34,8 @@ import warp as wp
 from kernels.observations import HeightField
 from kernels.prism_contacts import PrismContact, capsule_prism, sphere_prism
 
+wp.set_module_options({"enable_backward": False})  # forward only: see kernels/__init__.py
+
 _CONSTRAINT = wp.constant(1)  # mujoco_warp.ContactType.CONSTRAINT
 TOLERANCE = 1.0e-3
 """m by which a contact may exceed the deepest prism contact and still be left as it is. On

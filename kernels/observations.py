@@ -16,6 +16,8 @@ import warp as wp
 from kernels.heightfield import hfield_height
 from kernels.random import STREAM_NOISE, env_rng
 
+wp.set_module_options({"enable_backward": False})  # forward only: see kernels/__init__.py
+
 NUM_ACTOR_OBS = wp.constant(45)
 NUM_SCAN_POINTS = 187
 NUM_CRITIC_OBS = NUM_ACTOR_OBS + 3 + 3 + NUM_SCAN_POINTS

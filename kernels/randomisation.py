@@ -12,6 +12,8 @@ import warp as wp
 from kernels.random import STREAM_FORCE, STREAM_PUSH, STREAM_RESET_GAINS, STREAM_STARTUP, env_rng, scale_unit
 from kernels.state import base_quat
 
+wp.set_module_options({"enable_backward": False})  # forward only: see kernels/__init__.py
+
 
 @wp.struct
 class ActuationRanges:

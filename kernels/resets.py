@@ -12,6 +12,8 @@ from kernels.heightfield import hfield_height
 from kernels.observations import HeightField
 from kernels.random import STREAM_RESET_STATE, env_rng, scale_unit
 
+wp.set_module_options({"enable_backward": False})  # forward only: see kernels/__init__.py
+
 
 @wp.struct
 class InitParams:

@@ -30,6 +30,8 @@ import math
 import numpy as np
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})  # forward only: see kernels/__init__.py
+
 REWARD_TERMS: tuple[str, ...] = (
     "tracking_lin_vel",
     "tracking_ang_vel",

@@ -11,6 +11,8 @@ in the base frame; qvel[0:3] is the world-frame linear velocity. Warp quaternion
 
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})  # forward only: see kernels/__init__.py
+
 GEOM_ROLE_NONE = wp.constant(-1)
 GEOM_ROLE_BASE = wp.constant(4)
 GEOM_ROLE_LEG = wp.constant(5)
