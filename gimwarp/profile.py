@@ -69,6 +69,10 @@ class ProfileConfig:
     """Kernel rows to print (the JSON has all)."""
     json_out: str | None = None
     """Write the report as JSON here too."""
+    hfield_guard: bool = True
+    """sim.guard_hfield_contacts (as gimwarp.bench's --no-hfield-guard)."""
+    project_hfield_collision: bool = False
+    """sim.project_hfield_collision (as gimwarp.bench's flag)."""
 
 
 def kernel_name(key: str) -> str:
@@ -435,7 +439,13 @@ def format_report(rep: dict, top: int | None = None) -> str:
 def main(cfg: ProfileConfig) -> dict:
     from gimwarp.bench import env_config
 
-    rep = profile_env(env_config(cfg.num_envs, cfg.terrain), cfg.device, cfg.steps, cfg.warmup, cfg.nvtx)
+    env_cfg = env_config(
+        cfg.num_envs,
+        cfg.terrain,
+        hfield_guard=cfg.hfield_guard,
+        project_hfield_collision=cfg.project_hfield_collision,
+    )
+    rep = profile_env(env_cfg, cfg.device, cfg.steps, cfg.warmup, cfg.nvtx)
     print(format_report(rep, cfg.top), flush=True)
     if cfg.json_out:
         with open(cfg.json_out, "w") as f:

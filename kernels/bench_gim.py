@@ -9,8 +9,8 @@ Per rollout step, for each num_envs:
 - stacking a 6-step history for an MLP (HIMloco's torch.cat of the (N, 6*45) buffer per step);
 - with --compare-previous (default), the other window kernels on observers like it, timed the same
   way: the generic kernel (runtime dim and window), the unrolled kernel whose threads store their
-  own states (the default before the tiled store) and, on CUDA, the tiled one with other blocks
-  and both stores with the ring prefetch (kernels/gim.py, _encode_window_for).
+  own states (the default before the tiled store) and, on CUDA, the tiled one without the ring
+  prefetch (the default before it), the thread store with it, and other blocks.
 Per learning minibatch (PPO: 4096 envs * 24 steps / 4 minibatches by default), forward + backward:
 - a TCN encoder over a 50-step history (RMA-style adaptation module: per-step linear 45 -> 32,
   three 1-D convolutions, linear -> 19), which must be recomputed on every minibatch;
@@ -71,11 +71,11 @@ def bench_gim(
     window: int,
     tiled: bool | None = None,
     block_dim: int = TILE_BLOCK,
-    prefetch: bool = False,
+    prefetch: bool | None = None,
 ) -> tuple[float, float]:
     """(seconds per update in a graph or loop, seconds per eager update); tiled / block_dim /
     prefetch pick the window kernel's state store and ring loads (the observer's default: tiled
-    on CUDA, TILE_BLOCK threads, no prefetch)."""
+    on CUDA, TILE_BLOCK threads, prefetch on CUDA)."""
     ob = GIMObserver(num_envs, NUM_CHANNELS, dim=dim, window=window, device=device)
     if tiled is not None:
         ob._window = _WindowLauncher(
@@ -245,13 +245,14 @@ def main(args: BenchGIMConfig) -> None:
         )
     if args.compare_previous:
         # Rows labelled by kernel, so that each num_envs still has one row starting with its number.
-        others = [("generic", None), ("thread", (False, TILE_BLOCK))]
+        others = [("generic", None), ("thread", (False, TILE_BLOCK, False))]
         if device.is_cuda:
+            # the default is pf-tile{TILE_BLOCK}; tile{TILE_BLOCK} was it before the prefetch
             others += [
-                (f"pf-tile{TILE_BLOCK}", (True, TILE_BLOCK, True)),
                 ("pf-thread", (False, TILE_BLOCK, True)),
+                (f"tile{TILE_BLOCK}", (True, TILE_BLOCK, False)),
             ]
-            others += [(f"tile{b}", (True, b)) for b in (64, 256) if b != TILE_BLOCK]
+            others += [(f"pf-tile{b}", (True, b, True)) for b in (64, 256) if b != TILE_BLOCK]
         print()
         print(
             "GIM update with the other kernels (us): generic = runtime dim and window; thread = "

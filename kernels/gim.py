@@ -517,7 +517,9 @@ class _WindowLauncher:
     where it makes the stores contiguous, not on the CPU, whose blocks are one thread unless
     ``wp.config.enable_cpu_blocks`` is set (the tests set it to run the tiled kernel there).
     ``block_dim``: threads per block of the tiled kernel (one on the CPU without CPU blocks).
-    ``prefetch``: load the ring column before the control word (_encode_window_for).
+    ``prefetch``: load the ring column before the control word (_encode_window_for); None: on
+    CUDA (H100, 4096 / 16384 / 65536 envs: 8.8 / 28.1 / 99.3 us against 8.1 / 31.5 / 115.3 without,
+    NOTES.md), not on the CPU.
     """
 
     def __init__(
@@ -530,7 +532,7 @@ class _WindowLauncher:
         state_out: wp.array,
         tiled: bool | None = None,
         block_dim: int = TILE_BLOCK,
-        prefetch: bool = False,
+        prefetch: bool | None = None,
     ):
         dim, window = weights.shape
         device = state_out.device
@@ -538,7 +540,7 @@ class _WindowLauncher:
         self.tiled = device.is_cuda if tiled is None else bool(tiled)
         if device.is_cpu and not wp.config.enable_cpu_blocks:
             block_dim = 1
-        self.prefetch = bool(prefetch)
+        self.prefetch = device.is_cuda if prefetch is None else bool(prefetch)
         self.kernel = (
             _encode_window_for(dim, window, self.tiled, self.prefetch) if unrolls(dim, window) else None
         )

@@ -437,9 +437,9 @@ def test_tiled_kernel_any_block_size(device, cpu_blocks, block_dim):
     _compare_with_generic(device, 3, 10, 6, "hold", steps=16, block_dim=block_dim)
 
 
-def test_tiled_kernel_is_the_cuda_default(device):
+def test_tiled_prefetching_kernel_is_the_cuda_default(device):
     ob = GIMObserver(4, 3, dim=4, window=6, device=device)
-    assert ob._window.tiled == ob.device.is_cuda
+    assert ob._window.tiled == ob._window.prefetch == ob.device.is_cuda
     assert ob._window.kernel.key == ("_encode_window_tiled" if ob.device.is_cuda else "_encode_window")
 
 

@@ -150,11 +150,14 @@ def _rollout_and_update(ppo: GIMPPO, obs: TensorDict, gen: torch.Generator) -> d
     """One rollout of STEPS random-reward steps on a fixed observation, then one update; every
     logged loss finite."""
     device = obs.device
-    for _ in range(STEPS):
-        ppo.act(obs.clone())
-        rewards = torch.randn(N, generator=gen, device=device)
-        ppo.process_env_step(obs, rewards, torch.zeros(N, dtype=torch.long, device=device), {})
-    ppo.compute_returns(obs)
+    # under inference mode, as rsl-rl's runner collects: a rollout with autograd graphs would keep
+    # the parameters' gradient accumulators (made on the default stream) alive into a graph capture
+    with torch.inference_mode():
+        for _ in range(STEPS):
+            ppo.act(obs.clone())
+            rewards = torch.randn(N, generator=gen, device=device)
+            ppo.process_env_step(obs, rewards, torch.zeros(N, dtype=torch.long, device=device), {})
+        ppo.compute_returns(obs)
     losses = ppo.update()
     assert all(torch.isfinite(torch.tensor(v)) for v in losses.values())
     return losses
