@@ -87,6 +87,9 @@ class GuardSearchProbeConfig(PolicyProbeConfig):
     """Parallel envs."""
     steps: int = 100
     """Env steps (policy steps) to run; the first WARMUP_STEPS are not counted."""
+    random_actions: bool = False
+    """Uniform actions in [-1, 1] (gimwarp.bench's load: flailing, falling robots) instead of the
+    policy's."""
 
 
 def main(cfg: GuardSearchProbeConfig) -> None:
@@ -133,7 +136,11 @@ def main(cfg: GuardSearchProbeConfig) -> None:
     with torch.inference_mode():
         for t in range(cfg.steps):
             counting[0] = t >= WARMUP_STEPS
-            obs, _, _, _ = env.step(explore(actor, obs, cfg, gen))
+            if cfg.random_actions:
+                action = torch.rand((cfg.num_envs, 12), generator=gen) * 2.0 - 1.0
+            else:
+                action = explore(actor, obs, cfg, gen)
+            obs, _, _, _ = env.step(action)
     table = counts.numpy()
     substeps = (cfg.steps - WARMUP_STEPS) * tcfg.env.sim.decimation
     print(
