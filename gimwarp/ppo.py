@@ -226,6 +226,12 @@ class GIMPPO(PPO):
             return
         if self._graph is None:
             self._graph_batch = _clone_batch(batch)
+            # The actor's distribution still holds the last eager step's autograd graph, and with
+            # it the parameters' gradient accumulators, made on the default stream: alive into the
+            # capture they tie its backward to that stream (cudaErrorStreamCaptureImplicit on the
+            # CUDA test). Refreshed without a graph, nothing of the eager steps stays alive.
+            with torch.no_grad():
+                _update_distribution(self.actor, self._graph_batch.observations)
             self._graph = self._capture(lambda: self._minibatch_step(self._graph_batch, self._sums))
         elif not _copy_batch(self._graph_batch, batch):
             self._minibatch_step(batch, self._sums)  # a minibatch of another size: eager

@@ -5,8 +5,8 @@
 gimwarp.bench measured the guard's env step 2.7 ms slower than MuJoCo Warp's alone at 4096 envs
 (H100), where the kernel profile (eager) put the guard's two kernels at 0.375 ms. This probe builds
 the guarded env, runs it with random actions (bench's load), and after each env step times
-`decimation` x mujoco_warp.step on the env's states as a CUDA graph (CUDA events; the CPU: wall
-clock) with each of these callbacks captured in its own graph:
+`decimation` x mujoco_warp.step from the env's state (restored before each) as a CUDA graph (CUDA
+events; the CPU: wall clock) with each of these callbacks captured in its own graph:
 
 - none: MuJoCo Warp alone (bench's raw ceiling);
 - noop: a callback that launches nothing;
@@ -100,7 +100,11 @@ def main(cfg: CallbackCostConfig) -> None:
         totals = dict.fromkeys(callbacks, 0.0)
         for _ in range(cfg.steps):
             env_step()
+            # every variant replays from the env's own state (else each would start where the one
+            # before it left the robots, 4 uncontrolled physics steps further)
+            snap = env.state_dict()
             for name, fn in replays.items():
+                env.load_state_dict(snap)
                 if dev.is_cuda:
                     a, b = wp.Event(dev, enable_timing=True), wp.Event(dev, enable_timing=True)
                     wp.record_event(a)
@@ -114,6 +118,7 @@ def main(cfg: CallbackCostConfig) -> None:
                     t = time.perf_counter()
                     fn()
                     totals[name] += 1e3 * (time.perf_counter() - t)
+            env.load_state_dict(snap)
     print(f"{cfg.num_envs} envs on {dev} ({dev.name}), {cfg.steps} env steps of random actions")
     base = totals["none"] / cfg.steps
     for name, total in totals.items():
