@@ -127,10 +127,12 @@ class EnvSetupMixin:
         terrain = self.scene.terrain_geom
         self.hfield_guard_size = size = self._hfield_geom_sizes(self.project_collided)
         """(ngeom,) (radius, half-length) of the project-collided geoms, 0 for the others."""
-        geoms = wp.array(self.project_collided, dtype=int)
+        half = size.numpy()[:, 1]
+        spheres = wp.array([g for g in self.project_collided if half[g] == 0.0], dtype=int)
+        capsules = wp.array([g for g in self.project_collided if half[g] > 0.0], dtype=int)
 
         def collide(m, d):
-            hfield_collision.collide_hfield(m, d, self.hfield, terrain, geoms, size)
+            hfield_collision.collide_hfield(m, d, self.hfield, terrain, spheres, capsules, size)
 
         self.m.callback.contactfilter = collide
 

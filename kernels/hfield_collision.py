@@ -20,12 +20,15 @@ collision) on pairs the model keeps out of MuJoCo Warp's collision (gimwarp/env_
 their contype and conaffinity for put_model). Margin and gap must be 0 and the field unrotated.
 """
 
+import functools
+
 import warp as wp
 from mujoco_warp._src.collision_core import contact_material_params, write_contact
 from mujoco_warp._src.types import vec5
 
-from kernels.hfield_contacts import _cell_range, _contact_frame, _prism_contact, _vertex
+from kernels.hfield_contacts import _cell_range, _contact_frame, _vertex
 from kernels.observations import HeightField
+from kernels.prism_contacts import capsule_prism, sphere_prism
 
 wp.set_module_options({"enable_backward": False})  # forward only: see kernels/__init__.py
 
@@ -41,221 +44,248 @@ def _row3(m: _rows, i: int) -> wp.vec3:
     return wp.vec3(m[i, 0], m[i, 1], m[i, 2])
 
 
-@wp.kernel
-def _collide_spheres_capsules(
-    # model
-    hfield: HeightField,
-    hfield_geom: int,
-    robot_geoms: wp.array(dtype=int),
-    guard_size: wp.array(dtype=wp.vec2),
-    geom_condim: wp.array(dtype=int),
-    geom_priority: wp.array(dtype=int),
-    geom_solmix: wp.array2d(dtype=float),
-    geom_solref: wp.array2d(dtype=wp.vec2),
-    geom_solimp: wp.array2d(dtype=vec5),
-    geom_friction: wp.array2d(dtype=wp.vec3),
-    geom_adhesion: wp.array2d(dtype=float),
-    pair_dim: wp.array(dtype=int),
-    pair_solref: wp.array2d(dtype=wp.vec2),
-    pair_solreffriction: wp.array2d(dtype=wp.vec2),
-    pair_solimp: wp.array2d(dtype=vec5),
-    pair_adhesion: wp.array2d(dtype=float),
-    pair_friction: wp.array2d(dtype=vec5),
-    # data in
-    naconmax: int,
-    geom_xpos: wp.array2d(dtype=wp.vec3),
-    geom_xmat: wp.array2d(dtype=wp.mat33),
-    # data out
-    contact_dist: wp.array(dtype=float),
-    contact_pos: wp.array(dtype=wp.vec3),
-    contact_frame: wp.array(dtype=wp.mat33),
-    contact_includemargin: wp.array(dtype=float),
-    contact_friction: wp.array(dtype=vec5),
-    contact_solref: wp.array(dtype=wp.vec2),
-    contact_solreffriction: wp.array(dtype=wp.vec2),
-    contact_solimp: wp.array(dtype=vec5),
-    contact_dim: wp.array(dtype=int),
-    contact_geom: wp.array(dtype=wp.vec2i),
-    contact_efc_address: wp.array2d(dtype=int),
-    contact_worldid: wp.array(dtype=int),
-    contact_type: wp.array(dtype=int),
-    contact_geomcollisionid: wp.array(dtype=int),
-    contact_adhesion: wp.array(dtype=float),
-    nacon: wp.array(dtype=int),
-):
-    worldid, k = wp.tid()
-    g = robot_geoms[k]
-    size = guard_size[g]
-    radius = size[0]
-    centre = geom_xpos[worldid, g] - hfield.pos  # the field's frame: unrotated, at its centre
-    rot = geom_xmat[worldid, g]
-    half = wp.vec3(rot[0, 2], rot[1, 2], rot[2, 2]) * size[1]
-    p0 = centre - half
-    p1 = centre + half
+@functools.cache
+def _collide_kernel(capsules: bool) -> wp.Kernel:
+    """The narrowphase of spheres (feet) or of capsules (legs), each its own kernel: compiled with
+    both contact types, every thread was allocated the capsule path's registers (255 on sm_90,
+    one 256-thread block per SM) and a warp of feet waited for the legs among it."""
 
-    dx = 2.0 * hfield.size[0] / float(hfield.ncol - 1)
-    dy = 2.0 * hfield.size[1] / float(hfield.nrow - 1)
-    lo = wp.min(p0, p1) - wp.vec3(radius)
-    hi = wp.max(p0, p1) + wp.vec3(radius)
-    if hi[0] < -hfield.size[0] or lo[0] > hfield.size[0] or hi[1] < -hfield.size[1] or lo[1] > hfield.size[1]:
-        return
-    cols = _cell_range(lo[0], hi[0], hfield.size[0], dx, hfield.ncol)
-    rows = _cell_range(lo[1], hi[1], hfield.size[1], dy, hfield.nrow)
-    zb = -hfield.size[3]
+    def _collide(
+        # model
+        hfield: HeightField,
+        hfield_geom: int,
+        robot_geoms: wp.array(dtype=int),
+        guard_size: wp.array(dtype=wp.vec2),
+        geom_condim: wp.array(dtype=int),
+        geom_priority: wp.array(dtype=int),
+        geom_solmix: wp.array2d(dtype=float),
+        geom_solref: wp.array2d(dtype=wp.vec2),
+        geom_solimp: wp.array2d(dtype=vec5),
+        geom_friction: wp.array2d(dtype=wp.vec3),
+        geom_adhesion: wp.array2d(dtype=float),
+        pair_dim: wp.array(dtype=int),
+        pair_solref: wp.array2d(dtype=wp.vec2),
+        pair_solreffriction: wp.array2d(dtype=wp.vec2),
+        pair_solimp: wp.array2d(dtype=vec5),
+        pair_adhesion: wp.array2d(dtype=float),
+        pair_friction: wp.array2d(dtype=vec5),
+        # data in
+        naconmax: int,
+        geom_xpos: wp.array2d(dtype=wp.vec3),
+        geom_xmat: wp.array2d(dtype=wp.mat33),
+        # data out
+        contact_dist: wp.array(dtype=float),
+        contact_pos: wp.array(dtype=wp.vec3),
+        contact_frame: wp.array(dtype=wp.mat33),
+        contact_includemargin: wp.array(dtype=float),
+        contact_friction: wp.array(dtype=vec5),
+        contact_solref: wp.array(dtype=wp.vec2),
+        contact_solreffriction: wp.array(dtype=wp.vec2),
+        contact_solimp: wp.array(dtype=vec5),
+        contact_dim: wp.array(dtype=int),
+        contact_geom: wp.array(dtype=wp.vec2i),
+        contact_efc_address: wp.array2d(dtype=int),
+        contact_worldid: wp.array(dtype=int),
+        contact_type: wp.array(dtype=int),
+        contact_geomcollisionid: wp.array(dtype=int),
+        contact_adhesion: wp.array(dtype=float),
+        nacon: wp.array(dtype=int),
+    ):
+        worldid, k = wp.tid()
+        g = robot_geoms[k]
+        size = guard_size[g]
+        radius = size[0]
+        centre = geom_xpos[worldid, g] - hfield.pos  # the field's frame: unrotated, at its centre
+        rot = geom_xmat[worldid, g]
+        half = wp.vec3(rot[0, 2], rot[1, 2], rot[2, 2]) * size[1]
+        p0 = centre - half
+        p1 = centre + half
 
-    # the MAX_PAIR_CONTACTS deepest so far, deepest first (ties: the prism visited first)
-    depths = _depths()
-    points = _rows()
-    normals = _rows()
-    count = int(0)
-    for r in range(rows[0], rows[1] + 1):
-        for c in range(cols[0], cols[1] + 1):
-            p00 = _vertex(hfield, r, c, dx, dy)
-            p10 = _vertex(hfield, r, c + 1, dx, dy)
-            p01 = _vertex(hfield, r + 1, c, dx, dy)
-            p11 = _vertex(hfield, r + 1, c + 1, dx, dy)
-            for t in range(2):
-                b = p10  # triangle (r,c)-(r,c+1)-(r+1,c+1)
-                e = p11
-                if t == 1:  # triangle (r,c)-(r+1,c+1)-(r+1,c)
-                    b = p11
-                    e = p01
-                if lo[2] > wp.max(wp.max(p00[2], b[2]), e[2]):
-                    continue  # the geom is above the prism's top
-                contact = _prism_contact(p0, p1, radius, p00, b, e, zb)
-                depth = contact.depth
-                if depth <= 0.0:
-                    continue
-                if count == MAX_PAIR_CONTACTS and depth <= depths[MAX_PAIR_CONTACTS - 1]:
-                    continue
-                # insertion: shift the shallower ones down by one
-                at = wp.min(count, MAX_PAIR_CONTACTS - 1)
-                while at > 0 and depths[at - 1] < depth:
-                    depths[at] = depths[at - 1]
+        dx = 2.0 * hfield.size[0] / float(hfield.ncol - 1)
+        dy = 2.0 * hfield.size[1] / float(hfield.nrow - 1)
+        lo = wp.min(p0, p1) - wp.vec3(radius)
+        hi = wp.max(p0, p1) + wp.vec3(radius)
+        if (
+            hi[0] < -hfield.size[0]
+            or lo[0] > hfield.size[0]
+            or hi[1] < -hfield.size[1]
+            or lo[1] > hfield.size[1]
+        ):
+            return
+        cols = _cell_range(lo[0], hi[0], hfield.size[0], dx, hfield.ncol)
+        rows = _cell_range(lo[1], hi[1], hfield.size[1], dy, hfield.nrow)
+        zb = -hfield.size[3]
+
+        # the MAX_PAIR_CONTACTS deepest so far, deepest first (ties: the prism visited first)
+        depths = _depths()
+        points = _rows()
+        normals = _rows()
+        count = int(0)
+        for r in range(rows[0], rows[1] + 1):
+            for c in range(cols[0], cols[1] + 1):
+                p00 = _vertex(hfield, r, c, dx, dy)
+                p10 = _vertex(hfield, r, c + 1, dx, dy)
+                p01 = _vertex(hfield, r + 1, c, dx, dy)
+                p11 = _vertex(hfield, r + 1, c + 1, dx, dy)
+                for t in range(2):
+                    b = p10  # triangle (r,c)-(r,c+1)-(r+1,c+1)
+                    e = p11
+                    if t == 1:  # triangle (r,c)-(r+1,c+1)-(r+1,c)
+                        b = p11
+                        e = p01
+                    if lo[2] > wp.max(wp.max(p00[2], b[2]), e[2]):
+                        continue  # the geom is above the prism's top
+                    if wp.static(capsules):
+                        contact = capsule_prism(p0, p1, radius, p00, b, e, zb)
+                    else:
+                        contact = sphere_prism(p0, radius, p00, b, e, zb)
+                    depth = contact.depth
+                    if depth <= 0.0:
+                        continue
+                    if count == MAX_PAIR_CONTACTS and depth <= depths[MAX_PAIR_CONTACTS - 1]:
+                        continue
+                    # insertion: shift the shallower ones down by one
+                    at = wp.min(count, MAX_PAIR_CONTACTS - 1)
+                    while at > 0 and depths[at - 1] < depth:
+                        depths[at] = depths[at - 1]
+                        for j in range(3):
+                            points[at, j] = points[at - 1, j]
+                            normals[at, j] = normals[at - 1, j]
+                        at -= 1
+                    q = contact.point - contact.normal * (radius - 0.5 * depth)  # midway between surfaces
+                    depths[at] = depth
                     for j in range(3):
-                        points[at, j] = points[at - 1, j]
-                        normals[at, j] = normals[at - 1, j]
-                    at -= 1
-                q = contact.point - contact.normal * (radius - 0.5 * depth)  # midway between surfaces
-                depths[at] = depth
-                for j in range(3):
-                    points[at, j] = q[j]
-                    normals[at, j] = contact.normal[j]
-                count = wp.min(count + 1, MAX_PAIR_CONTACTS)
-    if count == 0:
-        return
+                        points[at, j] = q[j]
+                        normals[at, j] = contact.normal[j]
+                    count = wp.min(count + 1, MAX_PAIR_CONTACTS)
+        if count == 0:
+            return
 
-    geoms = wp.vec2i(hfield_geom, g)  # MuJoCo Warp's pair order (field type < sphere, capsule)
-    pairid = wp.vec2i(-1, -1)  # no explicit <pair>, no collision sensor
-    condim, friction, solref, solreffriction, solimp, adhesion = contact_material_params(
-        geom_condim,
-        geom_priority,
-        geom_solmix,
-        geom_solref,
-        geom_solimp,
-        geom_friction,
-        geom_adhesion,
-        pair_dim,
-        pair_solref,
-        pair_solreffriction,
-        pair_solimp,
-        pair_adhesion,
-        pair_friction,
-        geoms,
-        -1,
-        worldid,
-    )
-
-    for i in range(count):
-        write_contact(
-            naconmax,
-            i,
-            -depths[i],
-            _row3(points, i) + hfield.pos,
-            _contact_frame(_row3(normals, i)),
-            0.0,
-            0.0,
-            condim,
-            friction,
-            solref,
-            solreffriction,
-            solimp,
-            adhesion,
+        geoms = wp.vec2i(hfield_geom, g)  # MuJoCo Warp's pair order (field type < sphere, capsule)
+        pairid = wp.vec2i(-1, -1)  # no explicit <pair>, no collision sensor
+        condim, friction, solref, solreffriction, solimp, adhesion = contact_material_params(
+            geom_condim,
+            geom_priority,
+            geom_solmix,
+            geom_solref,
+            geom_solimp,
+            geom_friction,
+            geom_adhesion,
+            pair_dim,
+            pair_solref,
+            pair_solreffriction,
+            pair_solimp,
+            pair_adhesion,
+            pair_friction,
             geoms,
-            pairid,
+            -1,
             worldid,
-            contact_dist,
-            contact_pos,
-            contact_frame,
-            contact_includemargin,
-            contact_friction,
-            contact_solref,
-            contact_solreffriction,
-            contact_solimp,
-            contact_dim,
-            contact_geom,
-            contact_efc_address,
-            contact_worldid,
-            contact_type,
-            contact_geomcollisionid,
-            contact_adhesion,
-            nacon,
         )
 
+        for i in range(count):
+            write_contact(
+                naconmax,
+                i,
+                -depths[i],
+                _row3(points, i) + hfield.pos,
+                _contact_frame(_row3(normals, i)),
+                0.0,
+                0.0,
+                condim,
+                friction,
+                solref,
+                solreffriction,
+                solimp,
+                adhesion,
+                geoms,
+                pairid,
+                worldid,
+                contact_dist,
+                contact_pos,
+                contact_frame,
+                contact_includemargin,
+                contact_friction,
+                contact_solref,
+                contact_solreffriction,
+                contact_solimp,
+                contact_dim,
+                contact_geom,
+                contact_efc_address,
+                contact_worldid,
+                contact_type,
+                contact_geomcollisionid,
+                contact_adhesion,
+                nacon,
+            )
 
-def collide_hfield(m, d, hfield: HeightField, hfield_geom: int, robot_geoms: wp.array, guard_size: wp.array):
-    """Append the contacts of robot_geoms (spheres and capsules, each (radius, half-length) in
-    guard_size) with the heightfield geom to MuJoCo Warp's d.contact, one thread per (world, geom).
+    return wp.kernel(
+        _collide,
+        name="_collide_capsules" if capsules else "_collide_spheres",
+        module="unique",
+        enable_backward=False,
+    )
+
+
+def collide_hfield(
+    m, d, hfield: HeightField, hfield_geom: int, spheres: wp.array, capsules: wp.array, guard_size: wp.array
+):
+    """Append the contacts of the sphere geoms and of the capsule geoms (each (radius, half-length)
+    in guard_size) with the heightfield geom to MuJoCo Warp's d.contact, one thread per (world,
+    geom), spheres and capsules in their own launches.
 
     Args:
       m, d: the MuJoCo Warp model and data (after collision: call from m.callback.contactfilter).
       hfield: the terrain heightfield (unrotated geom, margin and gap 0).
       hfield_geom: its geom id.
-      robot_geoms: (K,) geom ids collided here (excluded from MuJoCo Warp's own collision).
+      spheres, capsules: (K,) geom ids of each type collided here (excluded from MuJoCo Warp's own
+        collision); either may be empty.
       guard_size: (ngeom,) wp.vec2 (radius, half-length) per geom (half-length 0: a sphere).
     """
     c = d.contact
-    wp.launch(
-        _collide_spheres_capsules,
-        dim=(d.nworld, robot_geoms.shape[0]),
-        inputs=[
-            hfield,
-            int(hfield_geom),
-            robot_geoms,
-            guard_size,
-            m.geom_condim,
-            m.geom_priority,
-            m.geom_solmix,
-            m.geom_solref,
-            m.geom_solimp,
-            m.geom_friction,
-            m.geom_adhesion,
-            m.pair_dim,
-            m.pair_solref,
-            m.pair_solreffriction,
-            m.pair_solimp,
-            m.pair_adhesion,
-            m.pair_friction,
-            d.naconmax,
-            d.geom_xpos,
-            d.geom_xmat,
-        ],
-        outputs=[
-            c.dist,
-            c.pos,
-            c.frame,
-            c.includemargin,
-            c.friction,
-            c.solref,
-            c.solreffriction,
-            c.solimp,
-            c.dim,
-            c.geom,
-            c.efc_address,
-            c.worldid,
-            c.type,
-            c.geomcollisionid,
-            c.adhesion,
-            d.nacon,
-        ],
-    )
+    for is_capsule, geoms in ((False, spheres), (True, capsules)):
+        if geoms.shape[0] == 0:
+            continue
+        wp.launch(
+            _collide_kernel(is_capsule),
+            dim=(d.nworld, geoms.shape[0]),
+            inputs=[
+                hfield,
+                int(hfield_geom),
+                geoms,
+                guard_size,
+                m.geom_condim,
+                m.geom_priority,
+                m.geom_solmix,
+                m.geom_solref,
+                m.geom_solimp,
+                m.geom_friction,
+                m.geom_adhesion,
+                m.pair_dim,
+                m.pair_solref,
+                m.pair_solreffriction,
+                m.pair_solimp,
+                m.pair_adhesion,
+                m.pair_friction,
+                d.naconmax,
+                d.geom_xpos,
+                d.geom_xmat,
+            ],
+            outputs=[
+                c.dist,
+                c.pos,
+                c.frame,
+                c.includemargin,
+                c.friction,
+                c.solref,
+                c.solreffriction,
+                c.solimp,
+                c.dim,
+                c.geom,
+                c.efc_address,
+                c.worldid,
+                c.type,
+                c.geomcollisionid,
+                c.adhesion,
+                d.nacon,
+            ],
+        )

@@ -29,6 +29,8 @@ unrotated (the project's terrain geom always is), and the guarded geoms need zer
 base) are passed through unchanged.
 """
 
+import functools
+
 import warp as wp
 
 from kernels.observations import HeightField
@@ -115,10 +117,8 @@ def deepest_prism_contact(hfield: HeightField, p0: wp.vec3, p1: wp.vec3, radius:
 
 
 @wp.func
-def _depth_under(hfield: HeightField, q: wp.vec3, p0: wp.vec3, p1: wp.vec3, radius: float) -> float:
-    """Depth of the capsule p0p1 (a sphere: p0 == p1) into the one prism under the point q: a
-    lower bound of the deepest prism contact, cheap enough to clear sound contacts without the
-    full search."""
+def _prism_under(hfield: HeightField, q: wp.vec3):
+    """The corners (a, b, e) of the prism under the point q (its triangle's top vertices)."""
     dx = 2.0 * hfield.size[0] / float(hfield.ncol - 1)
     dy = 2.0 * hfield.size[1] / float(hfield.nrow - 1)
     u = wp.clamp((q[0] + hfield.size[0]) / dx, 0.0, float(hfield.ncol - 1))
@@ -131,6 +131,15 @@ def _depth_under(hfield: HeightField, q: wp.vec3, p0: wp.vec3, p1: wp.vec3, radi
     if u - float(c) < v - float(r):  # triangle (r,c)-(r+1,c+1)-(r+1,c)
         b = e
         e = _vertex(hfield, r + 1, c, dx, dy)
+    return a, b, e
+
+
+@wp.func
+def _depth_under(hfield: HeightField, q: wp.vec3, p0: wp.vec3, p1: wp.vec3, radius: float) -> float:
+    """Depth of the capsule p0p1 (a sphere: p0 == p1) into the one prism under the point q: a
+    lower bound of the deepest prism contact, cheap enough to clear sound contacts without the
+    full search."""
+    a, b, e = _prism_under(hfield, q)
     return _prism_contact(p0, p1, radius, a, b, e, -hfield.size[3]).depth
 
 
@@ -165,41 +174,59 @@ def _guarded_axis(
     return other, p0, p1, radius
 
 
-@wp.kernel
-def _screen_contacts(
-    # in
-    hfield: HeightField,
-    hfield_geom: int,
-    guard_size: wp.array(dtype=wp.vec2),
-    tolerance: float,
-    geom_xpos: wp.array2d(dtype=wp.vec3),
-    geom_xmat: wp.array2d(dtype=wp.mat33),
-    nacon: wp.array(dtype=int),
-    contact_geom: wp.array(dtype=wp.vec2i),
-    contact_worldid: wp.array(dtype=int),
-    contact_dist: wp.array(dtype=float),
-    contact_type: wp.array(dtype=int),
-    # out
-    suspects_out: wp.array(dtype=int),
-    nsuspect_out: wp.array(dtype=int),
-):
-    conid = wp.tid()
-    if conid >= nacon[0]:
-        return
-    if not (contact_type[conid] & _CONSTRAINT):
-        return
-    other, p0, p1, radius = _guarded_axis(
-        hfield, hfield_geom, guard_size, geom_xpos, geom_xmat, contact_geom[conid], contact_worldid[conid]
+@functools.cache
+def _screen_kernel(capsules: bool) -> wp.Kernel:
+    """The screen of the spheres' contacts or of the capsules', each its own kernel: compiled with
+    both, every thread was allocated the capsule path's registers (252 on sm_90; spheres alone
+    need far fewer) and a warp of foot contacts waited for the legs among it."""
+
+    def _screen(
+        # in
+        hfield: HeightField,
+        hfield_geom: int,
+        guard_size: wp.array(dtype=wp.vec2),
+        tolerance: float,
+        geom_xpos: wp.array2d(dtype=wp.vec3),
+        geom_xmat: wp.array2d(dtype=wp.mat33),
+        nacon: wp.array(dtype=int),
+        contact_geom: wp.array(dtype=wp.vec2i),
+        contact_worldid: wp.array(dtype=int),
+        contact_dist: wp.array(dtype=float),
+        contact_type: wp.array(dtype=int),
+        # out
+        suspects_out: wp.array(dtype=int),
+        nsuspect_out: wp.array(dtype=int),
+    ):
+        conid = wp.tid()
+        if conid >= nacon[0]:
+            return
+        if not (contact_type[conid] & _CONSTRAINT):
+            return
+        other, p0, p1, radius = _guarded_axis(
+            hfield, hfield_geom, guard_size, geom_xpos, geom_xmat, contact_geom[conid], contact_worldid[conid]
+        )
+        if radius <= 0.0 or (guard_size[other][1] > 0.0) != wp.static(capsules):
+            return
+        # no deeper than a prism under the geom (<= the deepest): sound, the same verdict as the search
+        zb = -hfield.size[3]
+        a, b, e = _prism_under(hfield, p0)
+        bound = float(0.0)
+        if wp.static(capsules):
+            bound = capsule_prism(p0, p1, radius, a, b, e, zb).depth
+            a, b, e = _prism_under(hfield, p1)
+            bound = wp.max(bound, capsule_prism(p0, p1, radius, a, b, e, zb).depth)
+        else:
+            bound = sphere_prism(p0, radius, a, b, e, zb).depth
+        if -contact_dist[conid] <= bound + tolerance:
+            return
+        suspects_out[wp.atomic_add(nsuspect_out, 0, 1)] = conid
+
+    return wp.kernel(
+        _screen,
+        name="_screen_capsule_contacts" if capsules else "_screen_sphere_contacts",
+        module="unique",
+        enable_backward=False,
     )
-    if radius <= 0.0:
-        return
-    # no deeper than a prism under the geom (<= the deepest): sound, the same verdict as the search
-    bound = _depth_under(hfield, p0, p0, p1, radius)
-    if guard_size[other][1] > 0.0:
-        bound = wp.max(bound, _depth_under(hfield, p1, p0, p1, radius))
-    if -contact_dist[conid] <= bound + tolerance:
-        return
-    suspects_out[wp.atomic_add(nsuspect_out, 0, 1)] = conid
 
 
 @wp.kernel
@@ -270,11 +297,11 @@ def correct_hfield_contacts(
     """Rebuild the heightfield contacts of spheres and capsules that are deeper than any prism
     allows, in place.
 
-    Two launches: every contact is screened against the prism under its geom (a lower bound of the
-    deepest prism contact, enough to clear almost all of them), and the suspects, queued densely,
-    get the full search. In one launch a warp of 32 contact threads waits for its slowest: at ~4 %
-    suspects, 42-46 % of the warps ran a search (scripts/probe_guard_search.py); queued, a warp's
-    threads all search.
+    Three launches: every contact is screened against the prism under its geom (a lower bound of
+    the deepest prism contact, enough to clear almost all of them), the spheres' and the capsules'
+    in their own kernels, and the suspects, queued densely, get the full search. In one launch a
+    warp of 32 contact threads waits for its slowest: at ~4 % suspects, 42-46 % of the warps ran a
+    search (scripts/probe_guard_search.py); queued, a warp's threads all search.
 
     Args:
       hfield: the terrain heightfield (unrotated geom).
@@ -300,12 +327,13 @@ def correct_hfield_contacts(
         )
     pose = [hfield, int(hfield_geom), guard_size, float(tolerance), geom_xpos, geom_xmat]
     nsuspect.zero_()
-    wp.launch(
-        _screen_contacts,
-        dim=capacity,
-        inputs=[*pose, nacon, contact_geom, contact_worldid, contact_dist, contact_type],
-        outputs=[suspects, nsuspect],
-    )
+    for capsules in (False, True):
+        wp.launch(
+            _screen_kernel(capsules),
+            dim=capacity,
+            inputs=[*pose, nacon, contact_geom, contact_worldid, contact_dist, contact_type],
+            outputs=[suspects, nsuspect],
+        )
     wp.launch(
         _correct_suspects,
         dim=capacity,

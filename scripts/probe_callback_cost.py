@@ -10,7 +10,7 @@ events; the CPU: wall clock) with each of these callbacks captured in its own gr
 
 - none: MuJoCo Warp alone (bench's raw ceiling);
 - noop: a callback that launches nothing;
-- screen: the guard's first launch (the screen) alone, its queue reset included;
+- screen: the guard's screens (spheres', capsules') alone, its queue reset included;
 - guard: the guard as the env runs it (screen, then the full search of the queued suspects);
 - project: kernels/hfield_collision.py on the same contacts (appended to MuJoCo Warp's: a cost
   probe, not physics).
@@ -46,25 +46,28 @@ def main(cfg: CallbackCostConfig) -> None:
     size = env.hfield_guard_size
     suspects = wp.zeros(env.d.contact.dist.shape[0], dtype=int, device=dev)
     nsuspect = wp.zeros(1, dtype=int, device=dev)
-    geoms = wp.array(
-        sorted({int(g) for g in wp.to_torch(size)[:, 0].nonzero().flatten().tolist()}), dtype=int, device=dev
+    half = size.numpy()
+    spheres = wp.array(
+        [g for g in range(len(half)) if half[g, 0] > 0 and half[g, 1] == 0], dtype=int, device=dev
     )
+    capsules = wp.array([g for g in range(len(half)) if half[g, 1] > 0], dtype=int, device=dev)
 
     def screen(m, d):
         c = d.contact
         nsuspect.zero_()
-        wp.launch(
-            hfield_contacts._screen_contacts,
-            dim=c.dist.shape[0],
-            inputs=[
-                env.hfield, terrain, size, hfield_contacts.TOLERANCE, d.geom_xpos, d.geom_xmat,
-                d.nacon, c.geom, c.worldid, c.dist, c.type,
-            ],
-            outputs=[suspects, nsuspect],
-        )  # fmt: skip
+        for capsules in (False, True):
+            wp.launch(
+                hfield_contacts._screen_kernel(capsules),
+                dim=c.dist.shape[0],
+                inputs=[
+                    env.hfield, terrain, size, hfield_contacts.TOLERANCE, d.geom_xpos, d.geom_xmat,
+                    d.nacon, c.geom, c.worldid, c.dist, c.type,
+                ],
+                outputs=[suspects, nsuspect],
+            )  # fmt: skip
 
     def project(m, d):
-        hfield_collision.collide_hfield(m, d, env.hfield, terrain, geoms, size)
+        hfield_collision.collide_hfield(m, d, env.hfield, terrain, spheres, capsules, size)
 
     callbacks = {
         "none": None,

@@ -30,8 +30,10 @@ def _project_model(m: mujoco.MjModel) -> mjw.Model:
     size = np.zeros((m.ngeom, 2), np.float32)
     capsule = m.geom_type[ball] == mujoco.mjtGeom.mjGEOM_CAPSULE
     size[ball] = m.geom_size[ball, 0], m.geom_size[ball, 1] if capsule else 0.0
-    size, geoms, hf = wp.array(size, dtype=wp.vec2), wp.array([ball], dtype=int), _hfield(m, mm.hfield_data)
-    mm.callback.contactfilter = lambda m_, d_: hcol.collide_hfield(m_, d_, hf, 0, geoms, size)
+    size, hf = wp.array(size, dtype=wp.vec2), _hfield(m, mm.hfield_data)
+    ball, none = wp.array([ball], dtype=int), wp.zeros(0, dtype=int)
+    spheres, capsules = (none, ball) if capsule else (ball, none)
+    mm.callback.contactfilter = lambda m_, d_: hcol.collide_hfield(m_, d_, hf, 0, spheres, capsules, size)
     return mm
 
 
