@@ -31,7 +31,7 @@ import warp as wp
 from mujoco_warp._src.collision_core import contact_material_params, write_contact
 from mujoco_warp._src.types import vec5
 
-from kernels.hfield_contacts import _cell_range, _contact_frame, _vertex
+from kernels.hfield_contacts import _cell_prism, _cell_range, _contact_frame, _geom_axis
 from kernels.observations import HeightField
 from kernels.prism_contacts import capsule_prism, sphere_prism
 
@@ -98,13 +98,7 @@ def _collide_kernel(capsules: bool) -> wp.Kernel:
     ):
         worldid, k = wp.tid()
         g = robot_geoms[k]
-        size = guard_size[g]
-        radius = size[0]
-        centre = geom_xpos[worldid, g] - hfield.pos  # the field's frame: unrotated, at its centre
-        rot = geom_xmat[worldid, g]
-        half = wp.vec3(rot[0, 2], rot[1, 2], rot[2, 2]) * size[1]
-        p0 = centre - half
-        p1 = centre + half
+        p0, p1, radius = _geom_axis(hfield, guard_size, geom_xpos, geom_xmat, worldid, g)
 
         dx = 2.0 * hfield.size[0] / float(hfield.ncol - 1)
         dy = 2.0 * hfield.size[1] / float(hfield.nrow - 1)
@@ -128,22 +122,14 @@ def _collide_kernel(capsules: bool) -> wp.Kernel:
         count = int(0)
         for r in range(rows[0], rows[1] + 1):
             for c in range(cols[0], cols[1] + 1):
-                p00 = _vertex(hfield, r, c, dx, dy)
-                p10 = _vertex(hfield, r, c + 1, dx, dy)
-                p01 = _vertex(hfield, r + 1, c, dx, dy)
-                p11 = _vertex(hfield, r + 1, c + 1, dx, dy)
                 for t in range(2):
-                    b = p10  # triangle (r,c)-(r,c+1)-(r+1,c+1)
-                    e = p11
-                    if t == 1:  # triangle (r,c)-(r+1,c+1)-(r+1,c)
-                        b = p11
-                        e = p01
-                    if lo[2] > wp.max(wp.max(p00[2], b[2]), e[2]):
+                    a, b, e = _cell_prism(hfield, r, c, t, dx, dy)
+                    if lo[2] > wp.max(wp.max(a[2], b[2]), e[2]):
                         continue  # the geom is above the prism's top
                     if wp.static(capsules):
-                        contact = capsule_prism(p0, p1, radius, p00, b, e, zb)
+                        contact = capsule_prism(p0, p1, radius, a, b, e, zb)
                     else:
-                        contact = sphere_prism(p0, radius, p00, b, e, zb)
+                        contact = sphere_prism(p0, radius, a, b, e, zb)
                     depth = contact.depth
                     if depth <= 0.0:
                         continue

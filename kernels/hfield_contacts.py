@@ -65,6 +65,18 @@ def _contact_frame(n: wp.vec3) -> wp.mat33:
 
 
 @wp.func
+def _cell_prism(hfield: HeightField, r: int, c: int, t: int, dx: float, dy: float):
+    """The top corners (a, b, e) of triangle t of cell (r, c): 0 is (r,c)-(r,c+1)-(r+1,c+1), 1 is
+    (r,c)-(r+1,c+1)-(r+1,c) (the diagonal from (r, c) to (r+1, c+1), as kernels.heightfield reads
+    the surface)."""
+    a = _vertex(hfield, r, c, dx, dy)
+    e = _vertex(hfield, r + 1, c + 1, dx, dy)
+    if t == 0:
+        return a, _vertex(hfield, r, c + 1, dx, dy), e
+    return a, e, _vertex(hfield, r + 1, c, dx, dy)
+
+
+@wp.func
 def _cell_range(lo: float, hi: float, half: float, step: float, nsample: int) -> wp.vec2i:
     """First and last cell (of nsample - 1) that the interval [lo, hi] overlaps."""
     first = int(wp.floor((lo + half) / step))
@@ -100,17 +112,9 @@ def deepest_prism_contact(hfield: HeightField, p0: wp.vec3, p1: wp.vec3, radius:
     best.point = p0
     for r in range(rows[0], rows[1] + 1):
         for c in range(cols[0], cols[1] + 1):
-            p00 = _vertex(hfield, r, c, dx, dy)
-            p10 = _vertex(hfield, r, c + 1, dx, dy)
-            p01 = _vertex(hfield, r + 1, c, dx, dy)
-            p11 = _vertex(hfield, r + 1, c + 1, dx, dy)
             for t in range(2):
-                b = p10  # triangle (r,c)-(r,c+1)-(r+1,c+1)
-                e = p11
-                if t == 1:  # triangle (r,c)-(r+1,c+1)-(r+1,c)
-                    b = p11
-                    e = p01
-                contact = _prism_contact(p0, p1, radius, p00, b, e, zb)
+                a, b, e = _cell_prism(hfield, r, c, t, dx, dy)
+                contact = _prism_contact(p0, p1, radius, a, b, e, zb)
                 if contact.depth > best.depth:
                     best = contact
     return best
@@ -125,13 +129,7 @@ def _prism_under(hfield: HeightField, q: wp.vec3):
     v = wp.clamp((q[1] + hfield.size[1]) / dy, 0.0, float(hfield.nrow - 1))
     c = wp.min(int(wp.floor(u)), hfield.ncol - 2)
     r = wp.min(int(wp.floor(v)), hfield.nrow - 2)
-    a = _vertex(hfield, r, c, dx, dy)
-    b = _vertex(hfield, r, c + 1, dx, dy)  # triangle (r,c)-(r,c+1)-(r+1,c+1)
-    e = _vertex(hfield, r + 1, c + 1, dx, dy)
-    if u - float(c) < v - float(r):  # triangle (r,c)-(r+1,c+1)-(r+1,c)
-        b = e
-        e = _vertex(hfield, r + 1, c, dx, dy)
-    return a, b, e
+    return _cell_prism(hfield, r, c, wp.where(u - float(c) < v - float(r), 1, 0), dx, dy)
 
 
 @wp.func
@@ -141,6 +139,24 @@ def _depth_under(hfield: HeightField, q: wp.vec3, p0: wp.vec3, p1: wp.vec3, radi
     full search."""
     a, b, e = _prism_under(hfield, q)
     return _prism_contact(p0, p1, radius, a, b, e, -hfield.size[3]).depth
+
+
+@wp.func
+def _geom_axis(
+    hfield: HeightField,
+    guard_size: wp.array(dtype=wp.vec2),
+    geom_xpos: wp.array2d(dtype=wp.vec3),
+    geom_xmat: wp.array2d(dtype=wp.mat33),
+    worldid: int,
+    g: int,
+):
+    """(p0, p1, radius): the axis ends of sphere or capsule geom g (guard_size: radius,
+    half-length along its local z) in the field's frame (unrotated, at its centre)."""
+    size = guard_size[g]
+    centre = geom_xpos[worldid, g] - hfield.pos
+    rot = geom_xmat[worldid, g]
+    half = wp.vec3(rot[0, 2], rot[1, 2], rot[2, 2]) * size[1]
+    return centre - half, centre + half, size[0]
 
 
 @wp.func
@@ -164,13 +180,7 @@ def _guarded_axis(
     p0 = wp.vec3()
     p1 = wp.vec3()
     if other >= 0:
-        size = guard_size[other]
-        radius = size[0]
-        centre = geom_xpos[worldid, other] - hfield.pos  # the field's frame: unrotated, at its centre
-        rot = geom_xmat[worldid, other]
-        half = wp.vec3(rot[0, 2], rot[1, 2], rot[2, 2]) * size[1]
-        p0 = centre - half
-        p1 = centre + half
+        p0, p1, radius = _geom_axis(hfield, guard_size, geom_xpos, geom_xmat, worldid, other)
     return other, p0, p1, radius
 
 

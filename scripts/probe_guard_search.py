@@ -21,7 +21,7 @@ import tyro
 import warp as wp
 from policy_probe import WARMUP_STEPS, PolicyProbeConfig, explore, load_probe, probe_env
 
-from kernels.hfield_contacts import TOLERANCE, _depth_under, deepest_prism_contact
+from kernels.hfield_contacts import TOLERANCE, _depth_under, _guarded_axis, deepest_prism_contact
 from kernels.observations import HeightField
 
 _CONSTRAINT = 1  # MuJoCo Warp's ContactType.CONSTRAINT bit
@@ -49,28 +49,15 @@ def _sort_contacts(
     searched_out[conid] = 0
     if conid >= nacon[0] or not (contact_type[conid] & _CONSTRAINT):
         return
-    g = contact_geom[conid]
-    other = int(-1)
-    if g[0] == hfield_geom:
-        other = g[1]
-    elif g[1] == hfield_geom:
-        other = g[0]
-    if other < 0:
-        return
-    size = guard_size[other]
-    radius = size[0]
+    other, p0, p1, radius = _guarded_axis(
+        hfield, hfield_geom, guard_size, geom_xpos, geom_xmat, contact_geom[conid], contact_worldid[conid]
+    )
     if radius <= 0.0:
         return
     wp.atomic_add(counts_out, other, 0, 1)
-    worldid = contact_worldid[conid]
-    centre = geom_xpos[worldid, other] - hfield.pos
-    rot = geom_xmat[worldid, other]
-    half = wp.vec3(rot[0, 2], rot[1, 2], rot[2, 2]) * size[1]
-    p0 = centre - half
-    p1 = centre + half
-    # the guard's test, line for line (kernels/hfield_contacts.py, _correct_contacts)
+    # the guard's test (kernels/hfield_contacts.py, _screen_kernel)
     bound = _depth_under(hfield, p0, p0, p1, radius)
-    if size[1] > 0.0:
+    if guard_size[other][1] > 0.0:
         bound = wp.max(bound, _depth_under(hfield, p1, p0, p1, radius))
     if -contact_dist[conid] <= bound + tolerance:
         wp.atomic_add(counts_out, other, 1, 1)
