@@ -13,7 +13,16 @@ from gimwarp.config import replace
 from gimwarp.env import Go2Env
 from kernels import hfield_collision as hcol
 from tests.test_env import quiet_flat_cfg
-from tests.test_hfield_contacts import GO2_SOLVER, HALF, TOP, _capsule_states, _hfield, _scene, _states
+from tests.test_hfield_contacts import (
+    HALF,
+    TOP,
+    _capsule_states,
+    _hfield,
+    _scene,
+    _states,
+    drops,
+    mjw_drop_deepest,
+)
 
 _FIELDS = ("worldid", "geomcollisionid", "geom", "dist", "pos", "frame")
 _PARAMS = ("type", "dim", "friction", "solref", "solreffriction", "solimp", "includemargin")
@@ -168,32 +177,11 @@ def test_env_robot_stands_on_project_contacts():
 
 
 def test_dropped_balls_penetrate_like_c_mujoco():
-    """4 kg balls of the foot's radius dropped at 1.5 m/s onto the steep field (the guard's drop
-    test, tests/test_hfield_contacts.py): the deepest penetration of each drop on the project's
+    """The guard's drop test (tests/test_hfield_contacts.py `drops`: 4 kg balls of the foot's
+    radius at 1.5 m/s onto the steep field): the deepest penetration of each drop on the project's
     contacts follows C MuJoCo's."""
-    m, heights = _scene(TOP, mass=4.0, option=GO2_SOLVER)
-    qpos = _states(heights, -0.03, 100)
-    qvel = np.zeros((len(qpos), 6))
-    qvel[:, 2] = -1.5
-    steps = 40
-    d = mujoco.MjData(m)
-    c_deepest = np.zeros(len(qpos))
-    for k in range(len(qpos)):
-        mujoco.mj_resetData(m, d)
-        d.qpos[:], d.qvel[:] = qpos[k], qvel[k]
-        for _ in range(steps):
-            mujoco.mj_step(m, d)
-            c_deepest[k] = max(c_deepest[k], -d.contact.dist[: d.ncon].min(initial=0.0))
-    mm = _project_model(m)
-    mm.opt.warn_overflow = 0  # 4 Newton iterations are the Go2's deliberate budget
-    dw = mjw.put_data(m, mujoco.MjData(m), nworld=len(qpos), nconmax=16 * len(qpos), njmax=64)
-    dw.qpos.assign(qpos.astype(np.float32))
-    dw.qvel.assign(qvel.astype(np.float32))
-    deepest = np.zeros(len(qpos))
-    for _ in range(steps):
-        mjw.step(mm, dw)
-        n = int(dw.nacon.numpy()[0])
-        np.maximum.at(deepest, dw.contact.worldid.numpy()[:n], -dw.contact.dist.numpy()[:n])
+    m, qpos, qvel, c_deepest = drops()
+    deepest = mjw_drop_deepest(m, _project_model(m), qpos, qvel)
     pct = (50, 90, 99)
     np.testing.assert_allclose(np.percentile(deepest, pct), np.percentile(c_deepest, pct), atol=1e-3)
     assert (np.abs(deepest - c_deepest) < 5e-3).mean() >= 0.95

@@ -332,40 +332,54 @@ def test_closest_on_triangle_against_numpy():
     np.testing.assert_allclose(out.numpy(), expected, atol=2e-5)
 
 
-def test_guarded_drops_penetrate_like_c_mujoco():
-    """Dynamics, not only geometry: 4 kg balls of the foot's radius dropped at 1.5 m/s onto the
-    steep field, 40 steps of 5 ms with the Go2's solver settings. The deepest penetration of each
-    drop with the guard follows C MuJoCo's; without it MuJoCo Warp's contacts say centimetres
-    deeper (the solver pushes on a depth the balls never had)."""
+DROP_STEPS = 40
+
+
+def drops() -> tuple[mujoco.MjModel, np.ndarray, np.ndarray, np.ndarray]:
+    """The drop scene: 100 balls of the foot's radius and 4 kg, their bottoms 8 mm over the steep
+    field, falling at 1.5 m/s, with the Go2's solver settings; (model, qpos, qvel, C MuJoCo's
+    deepest penetration of each drop over DROP_STEPS steps of 5 ms)."""
     m, heights = _scene(TOP, mass=4.0, option=GO2_SOLVER)
-    qpos = _states(heights, -0.03, 100)  # the ball's bottom 8 mm over the surface
+    qpos = _states(heights, -0.03, 100)
     qvel = np.zeros((len(qpos), 6))
     qvel[:, 2] = -1.5
-    steps = 40
     d = mujoco.MjData(m)
     c_deepest = np.zeros(len(qpos))
     for k in range(len(qpos)):
         mujoco.mj_resetData(m, d)
         d.qpos[:], d.qvel[:] = qpos[k], qvel[k]
-        for _ in range(steps):
+        for _ in range(DROP_STEPS):
             mujoco.mj_step(m, d)
             c_deepest[k] = max(c_deepest[k], -d.contact.dist[: d.ncon].min(initial=0.0))
+    return m, qpos, qvel, c_deepest
+
+
+def mjw_drop_deepest(m: mujoco.MjModel, mm, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+    """The deepest active contact of each drop in MuJoCo Warp with the model mm."""
+    mm.opt.warn_overflow = 0  # 4 Newton iterations are the Go2's deliberate budget
+    dw = mjw.put_data(m, mujoco.MjData(m), nworld=len(qpos), nconmax=16 * len(qpos), njmax=64)
+    dw.qpos.assign(qpos.astype(np.float32))
+    dw.qvel.assign(qvel.astype(np.float32))
+    deepest = np.zeros(len(qpos))
+    for _ in range(DROP_STEPS):
+        mjw.step(mm, dw)
+        n = int(dw.nacon.numpy()[0])
+        on = (dw.contact.type.numpy()[:n] & 1) > 0
+        np.maximum.at(deepest, dw.contact.worldid.numpy()[:n][on], -dw.contact.dist.numpy()[:n][on])
+    return deepest
+
+
+def test_guarded_drops_penetrate_like_c_mujoco():
+    """Dynamics, not only geometry: the drops (`drops`) with the guard follow C MuJoCo's deepest
+    penetration; without it MuJoCo Warp's contacts say centimetres deeper (the solver pushes on a
+    depth the balls never had)."""
+    m, qpos, qvel, c_deepest = drops()
 
     def mjw_deepest(guard: bool) -> np.ndarray:
         mm = mjw.put_model(m)
-        mm.opt.warn_overflow = 0  # 4 Newton iterations are the Go2's deliberate budget
         if guard:
             mm.callback.contactfilter = _guard(m, mm, wp.zeros(1, dtype=int))
-        dw = mjw.put_data(m, mujoco.MjData(m), nworld=len(qpos), nconmax=16 * len(qpos), njmax=64)
-        dw.qpos.assign(qpos.astype(np.float32))
-        dw.qvel.assign(qvel.astype(np.float32))
-        deepest = np.zeros(len(qpos))
-        for _ in range(steps):
-            mjw.step(mm, dw)
-            n = int(dw.nacon.numpy()[0])
-            on = (dw.contact.type.numpy()[:n] & 1) > 0
-            np.maximum.at(deepest, dw.contact.worldid.numpy()[:n][on], -dw.contact.dist.numpy()[:n][on])
-        return deepest
+        return mjw_drop_deepest(m, mm, qpos, qvel)
 
     pct = (50, 90, 99)
     raw, fixed = mjw_deepest(False), mjw_deepest(True)
