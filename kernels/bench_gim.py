@@ -27,7 +27,7 @@ import time
 import torch
 import warp as wp
 
-from kernels.gim import TILE_BLOCK, GIMObserver, _WindowLauncher, encode_window_per_channel
+from kernels.gim import TILE_BLOCK, GIMObserver, encode_window_per_channel
 
 NUM_CHANNELS = 45
 LATENT = 19  # HIMloco: 3 velocity + 16 latent
@@ -78,17 +78,7 @@ def bench_gim(
     on CUDA, TILE_BLOCK threads, prefetch on CUDA)."""
     ob = GIMObserver(num_envs, NUM_CHANNELS, dim=dim, window=window, device=device)
     if tiled is not None:
-        ob._window = _WindowLauncher(
-            ob.weights,
-            ob._reset_weights,
-            ob._reset_fill,
-            ob._ring,
-            ob._ctrl,
-            ob._state,
-            tiled,
-            block_dim,
-            prefetch,
-        )
+        ob._set_window_kernel(tiled, block_dim, prefetch)
     obs = torch.randn((num_envs, NUM_CHANNELS), device=wp.device_to_torch(device))
     return _time_update(lambda: ob.update(obs), device, steps)
 

@@ -756,11 +756,26 @@ class GIMObserver:
         self.state = wp.to_torch(self._state)
         self._window = None
         if self.window is not None:
-            self._window = _WindowLauncher(
-                self.weights, self._reset_weights, self._reset_fill, self._ring, self._ctrl, self._state
-            )
+            self._set_window_kernel()
         self._obs_key = None
         self._obs_wp = None
+
+    def _set_window_kernel(
+        self, tiled: bool | None = None, block_dim: int = TILE_BLOCK, prefetch: bool | None = None
+    ) -> None:
+        """Run the window updates with another form of the kernel (_WindowLauncher's arguments;
+        the defaults are the observer's): the benchmark's and the tests' comparisons."""
+        self._window = _WindowLauncher(
+            self.weights,
+            self._reset_weights,
+            self._reset_fill,
+            self._ring,
+            self._ctrl,
+            self._state,
+            tiled,
+            block_dim,
+            prefetch,
+        )
 
     def _wrap_obs(self, obs) -> wp.array:
         # Reuse the wrapper while the caller feeds the same buffer (the usual case): saves the

@@ -20,7 +20,6 @@ from kernels.gim import (
     MAX_WINDOW,
     GIMObserver,
     _encode_window_for,
-    _WindowLauncher,
     encode_history_torch,
     encode_window,
     encode_window_per_channel,
@@ -361,17 +360,7 @@ def _tiled_observer(num_envs, channels, block_dim, tiled=True, prefetch=False, *
     (on the CPU too: the caller sets wp.config.enable_cpu_blocks), or the thread-store kernel
     (tiled=False); prefetch: the variant that loads the ring column before the control word."""
     ob = GIMObserver(num_envs, channels, **kw)
-    ob._window = _WindowLauncher(
-        ob.weights,
-        ob._reset_weights,
-        ob._reset_fill,
-        ob._ring,
-        ob._ctrl,
-        ob._state,
-        tiled,
-        block_dim,
-        prefetch,
-    )
+    ob._set_window_kernel(tiled, block_dim, prefetch)
     return ob
 
 
