@@ -14,6 +14,10 @@ events; the CPU: wall clock) with each of these callbacks captured in its own gr
 - guard: the guard as the env runs it (screen, then the full search of the queued suspects);
 - project: kernels/hfield_collision.py on the same contacts (appended to MuJoCo Warp's: a cost
   probe, not physics).
+
+Beside each time it prints the solver's iteration count (mean over worlds, and the largest): the
+captured solver loop runs until the last world converges, so corrected contacts that converge
+slower cost physics time that no kernel of the guard shows.
 """
 
 import dataclasses
@@ -101,6 +105,10 @@ def main(cfg: CallbackCostConfig) -> None:
         for _ in range(20):
             env_step()
         totals = dict.fromkeys(callbacks, 0.0)
+        # the solver iterates until every world converges (at most opt.iterations): a callback
+        # that changes the contacts can change the captured step's cost through this count alone
+        niter_mean = dict.fromkeys(callbacks, 0.0)
+        niter_max = dict.fromkeys(callbacks, 0)
         for _ in range(cfg.steps):
             env_step()
             # every variant replays from the env's own state (else each would start where the one
@@ -121,13 +129,18 @@ def main(cfg: CallbackCostConfig) -> None:
                     t = time.perf_counter()
                     fn()
                     totals[name] += 1e3 * (time.perf_counter() - t)
+                niter = env.d.solver_niter.numpy()  # of the last of the decimation steps
+                niter_mean[name] += float(niter.mean())
+                niter_max[name] = max(niter_max[name], int(niter.max()))
             env.load_state_dict(snap)
     print(f"{cfg.num_envs} envs on {dev} ({dev.name}), {cfg.steps} env steps of random actions")
+    print(f"solver: at most {env.m.opt.iterations} iterations; niter of the last physics step")
     base = totals["none"] / cfg.steps
     for name, total in totals.items():
         ms = total / cfg.steps
         print(
             f"{name:>8}: {ms:7.3f} ms per {env.cfg.sim.decimation} physics steps ({ms - base:+.3f} vs none)"
+            f"  solver niter mean {niter_mean[name] / cfg.steps:.2f} max {niter_max[name]}"
         )
 
 
