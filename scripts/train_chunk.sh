@@ -5,6 +5,7 @@
 # a checkpoint is given), with small checkpoints (no env state: they must travel back, 16 MiB per
 # file), then copies the last checkpoint, the
 # exported policy, the resolved config, run_info.json and the TensorBoard events into OUT_DIR.
+# RESUME_CHECKPOINT "last": the newest model_*.pt of this run's folder (a warm machine's logs/).
 # Extra train.py flags may come in $TRAIN_ARGS (e.g. TRAIN_ARGS="--num-steps-per-env 100"); a
 # RUN_SUFFIX keeps such runs apart (logs/VARIANT/VARIANT_TERRAIN_sSEED$RUN_SUFFIX). PLAY=1 then renders
 # the trained policy (gimwarp.play: GIF, tracking plot; it picks EGL first) into OUT_DIR.
@@ -18,6 +19,11 @@ args=(--variant "$variant" --terrain "$terrain" --max-iterations "$iters" --max-
       --no-checkpoint-env-state --save-interval 25 --log-dir logs --run-name "${variant}_${terrain}_s${seed}${RUN_SUFFIX:-}")
 # shellcheck disable=SC2206
 [ -n "${TRAIN_ARGS:-}" ] && args+=(${TRAIN_ARGS})
+run="logs/$variant/${variant}_${terrain}_s${seed}${RUN_SUFFIX:-}"
+if [ "$resume" = last ]; then
+  resume=$(ls -t "$run"/model_*.pt | head -n 1)
+  echo "resuming from $resume"
+fi
 [ -n "$resume" ] && args+=(--resume "$resume")
 # grep exits 1 when it has nothing to print (no error); pipefail then reports train.py's own status.
 rc=0
@@ -27,7 +33,6 @@ if [ "$rc" != 0 ]; then
   echo "train_chunk.sh: train.py failed (exit $rc); its output is in $out/train.log" >&2
   exit "$rc"
 fi
-run="logs/$variant/${variant}_${terrain}_s${seed}${RUN_SUFFIX:-}"
 last=$(ls -t "$run"/model_*.pt | head -n 1)
 cp "$last" "$run"/config.yaml "$run"/run_info.json "$out"/
 for f in policy.onnx gim.json; do [ -f "$run/$f" ] && cp "$run/$f" "$out/"; done
