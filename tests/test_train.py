@@ -295,3 +295,35 @@ def test_train_chunk_fails_with_train_py(tmp_path, fails):
     else:
         assert done.returncode == 0, done.stderr
         assert sorted(p.name for p in out.iterdir()) == ["chunk.tgz", "model_3.pt"]
+
+
+def test_train_chunk_resumes_from_the_newest_checkpoint(tmp_path):
+    """scripts/train_chunk.sh RESUME_CHECKPOINT "last": train.py gets --resume with the newest
+    model_*.pt of the run's folder (the warm GPU machine's logs/), not the highest number."""
+    import os
+    import subprocess
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "train_chunk.sh"
+    stub = tmp_path / "bin" / "python"
+    stub.parent.mkdir()
+    run = tmp_path / "logs/gimloco/gimloco_grid_s1_r2"
+    run.mkdir(parents=True)
+    stub.write_text(f'#!/usr/bin/env bash\necho "$@" > {tmp_path}/args.txt\ntouch {run}/model_9.pt\n')
+    stub.chmod(0o755)
+    for i, name in enumerate(("model_100.pt", "model_75.pt", "config.yaml", "run_info.json")):
+        (run / name).touch()
+        os.utime(run / name, (1_000_000 + i, 1_000_000 + i))  # model_75.pt written last
+    env = {**os.environ, "PATH": f"{stub.parent}{os.pathsep}{os.environ['PATH']}", "RUN_SUFFIX": "_r2"}
+    done = subprocess.run(
+        ["bash", str(script), "gimloco", "grid", "3", "1", "out", "last"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 0, done.stderr
+    args = (tmp_path / "args.txt").read_text().split()
+    assert args[args.index("--resume") + 1] == "logs/gimloco/gimloco_grid_s1_r2/model_75.pt"
+    assert args[args.index("--run-name") + 1] == "gimloco_grid_s1_r2"
