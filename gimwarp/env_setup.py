@@ -130,9 +130,10 @@ class EnvSetupMixin:
         half = size.numpy()[:, 1]
         spheres = wp.array([g for g in self.project_collided if half[g] == 0.0], dtype=int)
         capsules = wp.array([g for g in self.project_collided if half[g] > 0.0], dtype=int)
+        block_max = hfield_collision.block_max_heights(self.hfield)
 
         def collide(m, d):
-            hfield_collision.collide_hfield(m, d, self.hfield, terrain, spheres, capsules, size)
+            hfield_collision.collide_hfield(m, d, self.hfield, block_max, terrain, spheres, capsules, size)
 
         self.m.callback.contactfilter = collide
 

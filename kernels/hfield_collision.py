@@ -40,6 +40,10 @@ wp.set_module_options({"enable_backward": False})  # forward only: see kernels/_
 MAX_PAIR_CONTACTS = 4
 """Contacts written per (geom, field) pair: the deepest prism contacts (MuJoCo Warp's cap too)."""
 
+BLOCK_CELLS = 8
+"""Cells per side of a block of block_max_heights: a Go2 leg capsule's box spans at most 2 x 2
+blocks of the grid's 0.05 m cells, so one to four loads clear a geom above the terrain."""
+
 _depths = wp.types.vector(length=MAX_PAIR_CONTACTS, dtype=wp.float32)
 _rows = wp.types.matrix(shape=(MAX_PAIR_CONTACTS, 3), dtype=wp.float32)
 
@@ -47,6 +51,27 @@ _rows = wp.types.matrix(shape=(MAX_PAIR_CONTACTS, 3), dtype=wp.float32)
 @wp.func
 def _row3(m: _rows, i: int) -> wp.vec3:
     return wp.vec3(m[i, 0], m[i, 1], m[i, 2])
+
+
+@wp.kernel
+def _fill_block_max(hfield: HeightField, block: int, out: wp.array2d(dtype=float)):
+    br, bc = wp.tid()
+    top = float(-1.0e30)
+    for r in range(br * block, wp.min((br + 1) * block, hfield.nrow - 1) + 1):
+        for c in range(bc * block, wp.min((bc + 1) * block, hfield.ncol - 1) + 1):
+            top = wp.max(top, hfield.data[hfield.adr + r * hfield.ncol + c] * hfield.size[2])
+    out[br, bc] = top
+
+
+def block_max_heights(hfield: HeightField) -> wp.array:
+    """The field's highest sample (in its frame, as the prisms' tops) over each block of BLOCK_CELLS
+    x BLOCK_CELLS cells, boundary samples included: block (i, j) covers cells i*B..(i+1)*B - 1 and
+    so samples i*B..(i+1)*B. Static terrain: build once and pass to collide_hfield.
+    """
+    shape = ((hfield.nrow - 2) // BLOCK_CELLS + 1, (hfield.ncol - 2) // BLOCK_CELLS + 1)
+    out = wp.empty(shape, dtype=float, device=hfield.data.device)
+    wp.launch(_fill_block_max, dim=shape, inputs=[hfield, BLOCK_CELLS], outputs=[out], device=out.device)
+    return out
 
 
 @functools.cache
@@ -58,6 +83,7 @@ def _collide_kernel(capsules: bool) -> wp.Kernel:
     def _collide(
         # model
         hfield: HeightField,
+        block_max: wp.array2d(dtype=float),
         hfield_geom: int,
         robot_geoms: wp.array(dtype=int),
         guard_size: wp.array(dtype=wp.vec2),
@@ -113,6 +139,14 @@ def _collide_kernel(capsules: bool) -> wp.Kernel:
             return
         cols = _cell_range(lo[0], hi[0], hfield.size[0], dx, hfield.ncol)
         rows = _cell_range(lo[1], hi[1], hfield.size[1], dy, hfield.nrow)
+        # most geoms (every leg but a few, the feet in swing) are clear of the terrain: the blocks'
+        # highest samples show it in one to four loads, where the prisms take 6 per cell
+        top = float(-1.0e30)
+        for br in range(rows[0] // BLOCK_CELLS, rows[1] // BLOCK_CELLS + 1):
+            for bc in range(cols[0] // BLOCK_CELLS, cols[1] // BLOCK_CELLS + 1):
+                top = wp.max(top, block_max[br, bc])
+        if lo[2] > top:
+            return
         zb = -hfield.size[3]
 
         # the MAX_PAIR_CONTACTS deepest so far, deepest first (ties: the prism visited first)
@@ -218,7 +252,14 @@ def _collide_kernel(capsules: bool) -> wp.Kernel:
 
 
 def collide_hfield(
-    m, d, hfield: HeightField, hfield_geom: int, spheres: wp.array, capsules: wp.array, guard_size: wp.array
+    m,
+    d,
+    hfield: HeightField,
+    block_max: wp.array,
+    hfield_geom: int,
+    spheres: wp.array,
+    capsules: wp.array,
+    guard_size: wp.array,
 ):
     """Append the contacts of the sphere geoms and of the capsule geoms (each (radius, half-length)
     in guard_size) with the heightfield geom to MuJoCo Warp's d.contact, one thread per (world,
@@ -227,6 +268,7 @@ def collide_hfield(
     Args:
       m, d: the MuJoCo Warp model and data (after collision: call from m.callback.contactfilter).
       hfield: the terrain heightfield (unrotated geom, margin and gap 0).
+      block_max: block_max_heights(hfield).
       hfield_geom: its geom id.
       spheres, capsules: (K,) geom ids of each type collided here (excluded from MuJoCo Warp's own
         collision); either may be empty.
@@ -241,6 +283,7 @@ def collide_hfield(
             dim=(d.nworld, geoms.shape[0]),
             inputs=[
                 hfield,
+                block_max,
                 int(hfield_geom),
                 geoms,
                 guard_size,

@@ -70,8 +70,10 @@ def main(cfg: CallbackCostConfig) -> None:
                 outputs=[suspects, nsuspect],
             )  # fmt: skip
 
+    block_max = hfield_collision.block_max_heights(env.hfield)
+
     def project(m, d):
-        hfield_collision.collide_hfield(m, d, env.hfield, terrain, spheres, capsules, size)
+        hfield_collision.collide_hfield(m, d, env.hfield, block_max, terrain, spheres, capsules, size)
 
     callbacks = {
         "none": None,

@@ -12,9 +12,11 @@ import warp as wp
 from gimwarp.config import replace
 from gimwarp.env import Go2Env
 from kernels import hfield_collision as hcol
+from kernels.observations import HeightField
 from tests.test_env import quiet_flat_cfg
 from tests.test_hfield_contacts import (
     HALF,
+    RADIUS,
     TOP,
     _capsule_states,
     _hfield,
@@ -28,9 +30,10 @@ _FIELDS = ("worldid", "geomcollisionid", "geom", "dist", "pos", "frame")
 _PARAMS = ("type", "dim", "friction", "solref", "solreffriction", "solimp", "includemargin")
 
 
-def _project_model(m: mujoco.MjModel) -> mjw.Model:
+def _project_model(m: mujoco.MjModel, reject: bool = True) -> mjw.Model:
     """MuJoCo Warp's model of the scene with the ball out of its collision and collided by
-    hfield_collision in the contactfilter callback instead."""
+    hfield_collision in the contactfilter callback instead; `reject` False: blocks of infinite
+    height, so that no geom is cleared by block_max_heights."""
     ball = m.geom("ball").id
     saved = m.geom_contype[ball], m.geom_conaffinity[ball]
     m.geom_contype[ball] = m.geom_conaffinity[ball] = 0
@@ -42,12 +45,15 @@ def _project_model(m: mujoco.MjModel) -> mjw.Model:
     size, hf = wp.array(size, dtype=wp.vec2), _hfield(m, mm.hfield_data)
     ball, none = wp.array([ball], dtype=int), wp.zeros(0, dtype=int)
     spheres, capsules = (none, ball) if capsule else (ball, none)
-    mm.callback.contactfilter = lambda m_, d_: hcol.collide_hfield(m_, d_, hf, 0, spheres, capsules, size)
+    top = hcol.block_max_heights(hf)
+    if not reject:
+        top.fill_(float("inf"))
+    mm.callback.contactfilter = lambda _, d_: hcol.collide_hfield(_, d_, hf, top, 0, spheres, capsules, size)
     return mm
 
 
-def _project_contacts(m: mujoco.MjModel, qpos: np.ndarray) -> dict:
-    mm = _project_model(m)
+def _project_contacts(m: mujoco.MjModel, qpos: np.ndarray, reject: bool = True) -> dict:
+    mm = _project_model(m, reject)
     d = mjw.put_data(m, mujoco.MjData(m), nworld=len(qpos), nconmax=16 * len(qpos), njmax=64)
     d.qpos.assign(qpos.astype(np.float32))
     mjw.forward(mm, d)
@@ -93,6 +99,46 @@ def test_contacts_are_c_mujocos(top, below, capsule):
         np.testing.assert_allclose(ours["frame"][sel][k][:, 0], d.contact.frame[order, :3], atol=2e-4)
         assert (ours["geom"][sel] == [0, 1]).all()
     assert more > 0  # the cap is exercised
+
+
+def test_block_max_heights_are_numpys():
+    """Each block's highest sample (scaled as the prisms' tops), its boundary row and column
+    included, on a field of uneven sample counts behind another field's data."""
+    rng = np.random.default_rng(3)
+    nrow, ncol, adr = 21, 30, 7
+    data = rng.uniform(-1.0, 1.0, adr + nrow * ncol).astype(np.float32)
+    hf = HeightField()
+    hf.data, hf.adr, hf.nrow, hf.ncol = wp.array(data), adr, nrow, ncol
+    hf.size, hf.pos = wp.vec4(1.5, 1.0, 0.3, 0.1), wp.vec3(0.0, 0.0, 0.0)
+    got = hcol.block_max_heights(hf).numpy()
+    z = data[adr:].reshape(nrow, ncol) * np.float32(0.3)
+    b = hcol.BLOCK_CELLS
+    want = np.array(
+        [
+            [z[i * b : (i + 1) * b + 1, j * b : (j + 1) * b + 1].max() for j in range(-(-(ncol - 1) // b))]
+            for i in range(-(-(nrow - 1) // b))
+        ]
+    )
+    assert got.shape == want.shape == (3, 4)
+    np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("capsule", [False, True])
+def test_block_reject_changes_no_contact(capsule):
+    """Geoms cleared by the blocks' heights are the ones no prism touches: the same contacts, bit
+    for bit, as without the blocks, on states touching the field and states 0.3 m above it."""
+    m, heights = _scene(TOP, half=HALF if capsule else 0.0)
+    if capsule:
+        qpos = np.concatenate([_capsule_states(heights, b, 30)[0] for b in (0.003, -0.3)])
+    else:
+        qpos = np.concatenate([_states(heights, b, 30) for b in (0.005, -0.3)])
+    # the states above are all cleared by the blocks (their lowest point over every block's top)
+    assert hcol.block_max_heights(_hfield(m, wp.array(m.hfield_data))).numpy().max() < 0.3 - RADIUS
+    blocks, full = _project_contacts(m, qpos), _project_contacts(m, qpos, reject=False)
+    order = [np.lexsort((c["geomcollisionid"], c["worldid"])) for c in (blocks, full)]
+    for k in _FIELDS + _PARAMS:
+        np.testing.assert_array_equal(blocks[k][order[0]], full[k][order[1]])
+    assert set(blocks["worldid"]) <= set(range(30)) and len(set(blocks["worldid"])) > 20
 
 
 def test_contact_parameters_are_mujoco_warps():
