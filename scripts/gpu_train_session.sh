@@ -2,8 +2,8 @@
 # One device call (10 min) that checks the CUDA-graph update and times the guard inside the captured
 # step, then spends the rest on a training chunk:
 #   bash scripts/gpu_train_session.sh OUT_DIR VARIANT TERRAIN [RESUME_CHECKPOINT] [CALL_SECONDS] [CHECKS]
-# CHECKS=1 (default) first runs gpu_tests/test_ppo_cuda.py and scripts/probe_callback_cost.py
-# (OUT_DIR/checks/); training then replays PPO's minibatch step as a CUDA graph with TF32 matmuls
+# CHECKS=1 (default) first runs gpu_tests/test_ppo_cuda.py, scripts/probe_callback_cost.py and
+# gimwarp.bench --project-hfield-collision at 4096 envs (OUT_DIR/checks/); training then replays PPO's minibatch step as a CUDA graph with TF32 matmuls
 # only if that test passed (OUT_DIR/checks/graph.txt says which). CHECKS=0 goes straight to training
 # with the graph on if OUT_DIR/../graph_ok exists from an earlier call (the warm machine's disk).
 # Training: scripts/train_chunk.sh into OUT_DIR/train (RUN_SUFFIX as exported by the caller).
@@ -21,6 +21,10 @@ if [ "$checks" = 1 ]; then
   timeout 170 python scripts/probe_callback_cost.py --num-envs 4096 --steps 30 2>&1 | grep -v '^Module' \
     > "$out/checks/probe_callback_cost.txt"
   tail -n 8 "$out/checks/probe_callback_cost.txt"
+  timeout 150 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 50 --no-startup \
+    --project-hfield-collision --json-out "$out/checks/bench_project.json" 2>&1 | grep -v '^Module' \
+    > "$out/checks/bench_project.txt"
+  tail -n 3 "$out/checks/bench_project.txt"
 fi
 if [ -f "$marker" ]; then
   export TRAIN_ARGS="${TRAIN_ARGS:-} --overrides ppo.cuda_graph=true tf32_matmul=true"
