@@ -13,7 +13,9 @@ events; the CPU: wall clock) with each of these callbacks captured in its own gr
 - screen: the guard's screens (spheres', capsules') alone, its queue reset included;
 - guard: the guard as the env runs it (screen, then the full search of the queued suspects);
 - project: kernels/hfield_collision.py on the same contacts (appended to MuJoCo Warp's: a cost
-  probe, not physics).
+  probe, not physics);
+- pd, pd+guard: the env's own physics stage (its PD kernel before each substep, as in env.step),
+  without and with the guard: what gimwarp.bench's physics figure times against "none".
 
 Beside each time it prints the solver's iteration count (mean over worlds, and the largest): the
 captured solver loop runs until the last world converges, so corrected contacts that converge
@@ -102,15 +104,27 @@ def main(cfg: CallbackCostConfig) -> None:
                     env.m.callback.contactfilter = guard
 
             replays[name] = _graph_or_call(physics, dev)
+
+        def env_physics(cb=None):
+            env.m.callback.contactfilter = cb
+            try:
+                env._physics()
+            finally:
+                env.m.callback.contactfilter = guard
+
+        # the env's own physics stage (the PD kernel before every substep), without and with the
+        # guard: what gimwarp.bench's physics figure times, against its raw ceiling ("none")
+        replays["pd"] = _graph_or_call(env_physics, dev)
+        replays["pd+guard"] = _graph_or_call(lambda: env_physics(guard), dev)
         for fn in replays.values():
             fn()  # on the CPU the first call compiles (on CUDA the capture did)
         for _ in range(20):
             env_step()
-        totals = dict.fromkeys(callbacks, 0.0)
+        totals = dict.fromkeys(replays, 0.0)
         # the solver iterates until every world converges (at most opt.iterations): a callback
         # that changes the contacts can change the captured step's cost through this count alone
-        niter_mean = dict.fromkeys(callbacks, 0.0)
-        niter_max = dict.fromkeys(callbacks, 0)
+        niter_mean = dict.fromkeys(replays, 0.0)
+        niter_max = dict.fromkeys(replays, 0)
         for _ in range(cfg.steps):
             env_step()
             # every variant replays from the env's own state (else each would start where the one
