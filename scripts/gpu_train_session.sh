@@ -3,7 +3,7 @@
 # step, then spends the rest on a training chunk:
 #   bash scripts/gpu_train_session.sh OUT_DIR VARIANT TERRAIN [RESUME_CHECKPOINT] [CALL_SECONDS] [CHECKS]
 # CHECKS=1 (default) first runs gpu_tests/test_ppo_cuda.py, scripts/probe_callback_cost.py and
-# gimwarp.bench --project-hfield-collision at 4096 envs (OUT_DIR/checks/); training then replays PPO's minibatch step as a CUDA graph with TF32 matmuls
+# gimwarp.profile and gimwarp.bench with --project-hfield-collision at 4096 envs (OUT_DIR/checks/); training then replays PPO's minibatch step as a CUDA graph with TF32 matmuls
 # only if that test passed (OUT_DIR/checks/graph.txt says which). CHECKS=0 goes straight to training
 # with the graph on if OUT_DIR/../graph_ok exists from an earlier call (the warm machine's disk).
 # Training: scripts/train_chunk.sh into OUT_DIR/train (RUN_SUFFIX as exported by the caller).
@@ -21,6 +21,9 @@ if [ "$checks" = 1 ]; then
   timeout 170 python scripts/probe_callback_cost.py --num-envs 4096 --steps 30 2>&1 | grep -v '^Module' \
     > "$out/checks/probe_callback_cost.txt"
   tail -n 8 "$out/checks/probe_callback_cost.txt"
+  timeout 120 python -m gimwarp.profile --device cuda --num-envs 4096 --steps 20 --top 25 \
+    --project-hfield-collision --json-out "$out/checks/profile_project.json" 2>&1 | grep -v '^Module' \
+    > "$out/checks/profile_project.txt"
   timeout 150 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 50 --no-startup \
     --project-hfield-collision --json-out "$out/checks/bench_project.json" 2>&1 | grep -v '^Module' \
     > "$out/checks/bench_project.txt"
