@@ -31,7 +31,7 @@ import warp as wp
 from mujoco_warp._src.collision_core import contact_material_params, write_contact
 from mujoco_warp._src.types import vec5
 
-from kernels.hfield_contacts import _cell_prism, _cell_range, _contact_frame, _geom_axis
+from kernels.hfield_contacts import _cell_prism, _cells_under, _contact_frame, _geom_axis, _sample_z
 from kernels.observations import HeightField
 from kernels.prism_contacts import capsule_prism, sphere_prism
 
@@ -59,8 +59,18 @@ def _fill_block_max(hfield: HeightField, block: int, out: wp.array2d(dtype=float
     top = float(-1.0e30)
     for r in range(br * block, wp.min((br + 1) * block, hfield.nrow - 1) + 1):
         for c in range(bc * block, wp.min((bc + 1) * block, hfield.ncol - 1) + 1):
-            top = wp.max(top, hfield.data[hfield.adr + r * hfield.ncol + c] * hfield.size[2])
+            top = wp.max(top, _sample_z(hfield, r, c))
     out[br, bc] = top
+
+
+@wp.func
+def _blocks_top(block_max: wp.array2d(dtype=float), rows: wp.vec2i, cols: wp.vec2i) -> float:
+    """The highest sample over the blocks holding cells rows x cols (block_max_heights)."""
+    top = float(-1.0e30)
+    for br in range(rows[0] // BLOCK_CELLS, rows[1] // BLOCK_CELLS + 1):
+        for bc in range(cols[0] // BLOCK_CELLS, cols[1] // BLOCK_CELLS + 1):
+            top = wp.max(top, block_max[br, bc])
+    return top
 
 
 def block_max_heights(hfield: HeightField) -> wp.array:
@@ -125,11 +135,7 @@ def _collide_kernel(capsules: bool) -> wp.Kernel:
         worldid, k = wp.tid()
         g = robot_geoms[k]
         p0, p1, radius = _geom_axis(hfield, guard_size, geom_xpos, geom_xmat, worldid, g)
-
-        dx = 2.0 * hfield.size[0] / float(hfield.ncol - 1)
-        dy = 2.0 * hfield.size[1] / float(hfield.nrow - 1)
-        lo = wp.min(p0, p1) - wp.vec3(radius)
-        hi = wp.max(p0, p1) + wp.vec3(radius)
+        dx, dy, lo, hi, rows, cols = _cells_under(hfield, p0, p1, radius)
         if (
             hi[0] < -hfield.size[0]
             or lo[0] > hfield.size[0]
@@ -137,15 +143,9 @@ def _collide_kernel(capsules: bool) -> wp.Kernel:
             or lo[1] > hfield.size[1]
         ):
             return
-        cols = _cell_range(lo[0], hi[0], hfield.size[0], dx, hfield.ncol)
-        rows = _cell_range(lo[1], hi[1], hfield.size[1], dy, hfield.nrow)
         # most geoms (every leg but a few, the feet in swing) are clear of the terrain: the blocks'
         # highest samples show it in one to four loads, where the prisms take 6 per cell
-        top = float(-1.0e30)
-        for br in range(rows[0] // BLOCK_CELLS, rows[1] // BLOCK_CELLS + 1):
-            for bc in range(cols[0] // BLOCK_CELLS, cols[1] // BLOCK_CELLS + 1):
-                top = wp.max(top, block_max[br, bc])
-        if lo[2] > top:
+        if lo[2] > _blocks_top(block_max, rows, cols):
             return
         zb = -hfield.size[3]
 

@@ -47,10 +47,15 @@ more than 1 mm (374 more than 1 cm, up to 0.17 m): the faults are far from EPA's
 
 
 @wp.func
+def _sample_z(hfield: HeightField, r: int, c: int) -> float:
+    """Height of sample (row r, column c) in the field's geom frame."""
+    return hfield.data[hfield.adr + r * hfield.ncol + c] * hfield.size[2]
+
+
+@wp.func
 def _vertex(hfield: HeightField, r: int, c: int, dx: float, dy: float) -> wp.vec3:
     """Sample (row r, column c) of the field in its geom frame (origin at the field's centre)."""
-    z = hfield.data[hfield.adr + r * hfield.ncol + c] * hfield.size[2]
-    return wp.vec3(float(c) * dx - hfield.size[0], float(r) * dy - hfield.size[1], z)
+    return wp.vec3(float(c) * dx - hfield.size[0], float(r) * dy - hfield.size[1], _sample_z(hfield, r, c))
 
 
 @wp.func
@@ -85,6 +90,20 @@ def _cell_range(lo: float, hi: float, half: float, step: float, nsample: int) ->
 
 
 @wp.func
+def _cells_under(hfield: HeightField, p0: wp.vec3, p1: wp.vec3, radius: float):
+    """(dx, dy, lo, hi, rows, cols) of a capsule with axis p0p1 (a sphere: p0 == p1; in the field's
+    frame): the cell size, the capsule's box, and the first and last row and column of the cells
+    under it (clamped to the field)."""
+    dx = 2.0 * hfield.size[0] / float(hfield.ncol - 1)
+    dy = 2.0 * hfield.size[1] / float(hfield.nrow - 1)
+    lo = wp.min(p0, p1) - wp.vec3(radius)
+    hi = wp.max(p0, p1) + wp.vec3(radius)
+    cols = _cell_range(lo[0], hi[0], hfield.size[0], dx, hfield.ncol)
+    rows = _cell_range(lo[1], hi[1], hfield.size[1], dy, hfield.nrow)
+    return dx, dy, lo, hi, rows, cols
+
+
+@wp.func
 def _prism_contact(
     p0: wp.vec3, p1: wp.vec3, radius: float, a: wp.vec3, b: wp.vec3, e: wp.vec3, zb: float
 ) -> PrismContact:
@@ -99,12 +118,7 @@ def deepest_prism_contact(hfield: HeightField, p0: wp.vec3, p1: wp.vec3, radius:
     """C MuJoCo's deepest contact of a capsule with axis p0p1 (a sphere: p0 == p1; in the field's
     frame) against the field: the deepest of its contacts with the prisms of the cells under its
     xy extent; depth <= 0: no contact."""
-    dx = 2.0 * hfield.size[0] / float(hfield.ncol - 1)
-    dy = 2.0 * hfield.size[1] / float(hfield.nrow - 1)
-    lo = wp.min(p0, p1) - wp.vec3(radius)
-    hi = wp.max(p0, p1) + wp.vec3(radius)
-    cols = _cell_range(lo[0], hi[0], hfield.size[0], dx, hfield.ncol)
-    rows = _cell_range(lo[1], hi[1], hfield.size[1], dy, hfield.nrow)
+    dx, dy, _lo, _hi, rows, cols = _cells_under(hfield, p0, p1, radius)
     zb = -hfield.size[3]
     best = PrismContact()
     best.normal = wp.vec3(0.0, 0.0, 1.0)

@@ -2,9 +2,10 @@
 # One device call (10 min) that checks the CUDA-graph update and times the guard inside the captured
 # step, then spends the rest on a training chunk:
 #   bash scripts/gpu_train_session.sh OUT_DIR VARIANT TERRAIN [RESUME_CHECKPOINT] [CALL_SECONDS] [CHECKS]
-# CHECKS=1 (default) first runs gpu_tests/test_ppo_cuda.py, scripts/probe_callback_cost.py and
-# gimwarp.profile and gimwarp.bench with --project-hfield-collision at 4096 envs (OUT_DIR/checks/); training then replays PPO's minibatch step as a CUDA graph with TF32 matmuls
-# only if that test passed (OUT_DIR/checks/graph.txt says which). CHECKS=0 goes straight to training
+# CHECKS=1 (default) first runs gpu_tests/test_ppo_cuda.py, scripts/probe_callback_cost.py, and
+# gimwarp.profile and gimwarp.bench with --project-hfield-collision at 4096 envs (OUT_DIR/checks/);
+# training then replays PPO's minibatch step as a CUDA graph with TF32 matmuls only if that test
+# passed (OUT_DIR/checks/graph.txt says which). CHECKS=0 goes straight to training
 # with the graph on if OUT_DIR/../graph_ok exists from an earlier call (the warm machine's disk).
 # Training: scripts/train_chunk.sh into OUT_DIR/train (RUN_SUFFIX as exported by the caller).
 set -u

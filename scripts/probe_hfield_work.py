@@ -19,8 +19,8 @@ import warp as wp
 
 from gimwarp.bench import env_config
 from gimwarp.env import Go2Env
-from kernels.hfield_collision import BLOCK_CELLS, block_max_heights
-from kernels.hfield_contacts import _cell_prism, _cell_range, _geom_axis
+from kernels.hfield_collision import _blocks_top, block_max_heights
+from kernels.hfield_contacts import _cell_prism, _cells_under, _geom_axis
 from kernels.observations import HeightField
 from kernels.prism_contacts import capsule_prism, sphere_prism
 
@@ -40,17 +40,8 @@ def _count(
     worldid, k = wp.tid()
     g = robot_geoms[k]
     p0, p1, radius = _geom_axis(hfield, guard_size, geom_xpos, geom_xmat, worldid, g)
-    dx = 2.0 * hfield.size[0] / float(hfield.ncol - 1)
-    dy = 2.0 * hfield.size[1] / float(hfield.nrow - 1)
-    lo = wp.min(p0, p1) - wp.vec3(radius)
-    hi = wp.max(p0, p1) + wp.vec3(radius)
-    cols = _cell_range(lo[0], hi[0], hfield.size[0], dx, hfield.ncol)
-    rows = _cell_range(lo[1], hi[1], hfield.size[1], dy, hfield.nrow)
-    top = float(-1.0e30)
-    for br in range(rows[0] // BLOCK_CELLS, rows[1] // BLOCK_CELLS + 1):
-        for bc in range(cols[0] // BLOCK_CELLS, cols[1] // BLOCK_CELLS + 1):
-            top = wp.max(top, block_max[br, bc])
-    if lo[2] > top:
+    dx, dy, lo, _hi, rows, cols = _cells_under(hfield, p0, p1, radius)
+    if lo[2] > _blocks_top(block_max, rows, cols):
         counts_out[worldid, k, 0] = 1
     zb = -hfield.size[3]
     for r in range(rows[0], rows[1] + 1):
