@@ -50,11 +50,13 @@ class BenchConfig:
     leg_collisions: bool = True
     """Keep the thigh/calf collision geoms (the collision penalty's input); off measures their cost."""
     hfield_guard: bool = True
-    """sim.guard_hfield_contacts (kernels/hfield_contacts.py, inside every physics step); off
-    measures its cost. The raw-physics ceiling never runs it."""
-    project_hfield_collision: bool = False
-    """sim.project_hfield_collision: the feet and legs collide with the terrain by the project's
-    prism contacts (kernels/hfield_collision.py) instead of MuJoCo Warp's. The raw ceiling stays
+    """sim.guard_hfield_contacts (kernels/hfield_contacts.py, inside every physics step) when
+    MuJoCo Warp collides the feet and legs (--no-project-hfield-collision); off measures its
+    cost. The raw-physics ceiling never runs it."""
+    project_hfield_collision: bool = True
+    """sim.project_hfield_collision (the env's default): the feet and legs collide with the terrain
+    by the project's prism contacts (kernels/hfield_collision.py); --no-project-hfield-collision
+    measures MuJoCo Warp's collision with the guard (or without it: --no-hfield-guard). The raw ceiling stays
     MuJoCo Warp's own collision of every geom (a second model of the same randomisation)."""
     resolution: float | None = None
     """Heightfield sample spacing of the grid in m; None: the config's (0.05). Measures its cost."""
@@ -109,7 +111,7 @@ def env_config(
     njmax: int | None = None,
     compile_workers: int | None = None,
     hfield_guard: bool = True,
-    project_hfield_collision: bool = False,
+    project_hfield_collision: bool = True,
 ) -> EnvConfig:
     cfg = EnvConfig(num_envs=num_envs)
     grid = cfg.terrain.grid
@@ -163,7 +165,7 @@ def measure(
     njmax: int | None = None,
     compile_workers: int | None = None,
     hfield_guard: bool = True,
-    project_hfield_collision: bool = False,
+    project_hfield_collision: bool = True,
 ) -> dict:
     """One row of the table."""
     t0 = time.perf_counter()

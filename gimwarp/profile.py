@@ -71,8 +71,9 @@ class ProfileConfig:
     """Write the report as JSON here too."""
     hfield_guard: bool = True
     """sim.guard_hfield_contacts (as gimwarp.bench's --no-hfield-guard)."""
-    project_hfield_collision: bool = False
-    """sim.project_hfield_collision (as gimwarp.bench's flag)."""
+    project_hfield_collision: bool = True
+    """sim.project_hfield_collision (as gimwarp.bench's; --no-project-hfield-collision: MuJoCo
+    Warp's collision, guarded unless --no-hfield-guard)."""
 
 
 def kernel_name(key: str) -> str:

@@ -1,34 +1,38 @@
 #!/usr/bin/env bash
-# One device call (10 min) that checks the CUDA-graph update and times the guard inside the captured
-# step, then spends the rest on a training chunk:
+# One device call (10 min) that checks the CUDA-graph update and measures issues 5's and 6's
+# figures, then spends what is left on a training chunk:
 #   bash scripts/gpu_train_session.sh OUT_DIR VARIANT TERRAIN [RESUME_CHECKPOINT] [CALL_SECONDS] [CHECKS]
-# CHECKS=1 (default) first runs gpu_tests/test_ppo_cuda.py, scripts/probe_callback_cost.py, and
-# gimwarp.profile and gimwarp.bench with --project-hfield-collision at 4096 envs (OUT_DIR/checks/);
-# training then replays PPO's minibatch step as a CUDA graph with TF32 matmuls only if that test
-# passed (OUT_DIR/checks/graph.txt says which). CHECKS=0 goes straight to training
-# with the graph on if OUT_DIR/../graph_ok exists from an earlier call (the warm machine's disk).
+# CHECKS=1 (default) first runs gpu_tests/test_ppo_cuda.py, gimwarp.bench at 4096 / 8192 / 16384
+# envs (the env's default contacts, the project's heightfield collision) and at 4096 on MuJoCo
+# Warp's guarded collision, and gimwarp.bench_learning's Table IV (4 variants, graph replay + TF32)
+# into OUT_DIR/checks/; training then replays PPO's minibatch step as a CUDA graph with TF32 matmuls
+# only if that test passed (OUT_DIR/checks/graph.txt says which). CHECKS=0 goes straight to training
+# with the graph on if logs/graph_ok exists from an earlier call (the warm machine's disk).
 # Training: scripts/train_chunk.sh into OUT_DIR/train (RUN_SUFFIX as exported by the caller).
 set -u
 out=$1 variant=$2 terrain=$3 resume=${4:-} budget=${5:-585} checks=${6:-1}
 start=$(date +%s)
 mkdir -p "$out/checks"
-marker=$(dirname "$out")/graph_ok
+marker=logs/graph_ok   # git-ignored: kept on the warm machine between calls ($OUT is not)
+mkdir -p logs
 if [ "$checks" = 1 ]; then
+  rm -f "$marker"
   nvidia-smi -L > "$out/checks/card.txt" 2>&1
-  timeout 150 python -m pytest -q -p no:cacheprovider gpu_tests/test_ppo_cuda.py > "$out/checks/gpu_tests.txt" 2>&1
-  rc=$?
-  tail -n 3 "$out/checks/gpu_tests.txt"
-  if [ "$rc" = 0 ]; then touch "$marker"; fi
-  timeout 170 python scripts/probe_callback_cost.py --num-envs 4096 --steps 30 2>&1 | grep -v '^Module' \
-    > "$out/checks/probe_callback_cost.txt"
-  tail -n 8 "$out/checks/probe_callback_cost.txt"
-  timeout 120 python -m gimwarp.profile --device cuda --num-envs 4096 --steps 20 --top 25 \
-    --project-hfield-collision --json-out "$out/checks/profile_project.json" 2>&1 | grep -v '^Module' \
-    > "$out/checks/profile_project.txt"
-  timeout 150 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 50 --no-startup \
-    --project-hfield-collision --json-out "$out/checks/bench_project.json" 2>&1 | grep -v '^Module' \
-    > "$out/checks/bench_project.txt"
-  tail -n 3 "$out/checks/bench_project.txt"
+  echo "${GIMWARP_COMMIT:-unknown}" > "$out/checks/commit.txt"
+  check() { local name=$1 limit=$2; shift 2; echo "== $name: $*" | tee -a "$out/checks/commands.txt"
+    timeout "$limit" "$@" 2>&1 | grep -v '^Module' > "$out/checks/$name.txt"; tail -n "${TAIL:-4}" "$out/checks/$name.txt"; }
+  check gpu_tests 150 python -m pytest -q -p no:cacheprovider gpu_tests/test_ppo_cuda.py
+  verdict=$(tail -n 1 "$out/checks/gpu_tests.txt")  # pytest -q's summary: "N passed[, ...] in T s"
+  if [[ $verdict =~ ^[0-9]+\ passed ]] && [[ $verdict != *failed* ]] && [[ $verdict != *error* ]]; then
+    touch "$marker"
+  fi
+  TAIL=8 check bench 200 python -m gimwarp.bench --device cuda --num-envs 4096 8192 16384 --steps 100 \
+    --no-startup --json-out "$out/checks/bench.json"
+  check bench_guard 90 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 100 --no-startup \
+    --no-project-hfield-collision --json-out "$out/checks/bench_guard.json"
+  graph=(); [ -f "$marker" ] && graph=(--cuda-graph --tf32)
+  TAIL=8 check bench_learning 170 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 \
+    --variants gimloco himloco himloco_tcn ppo "${graph[@]}" --json-out "$out/checks/bench_learning.json"
 fi
 if [ -f "$marker" ]; then
   export TRAIN_ARGS="${TRAIN_ARGS:-} --overrides ppo.cuda_graph=true tf32_matmul=true"

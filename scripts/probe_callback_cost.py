@@ -45,7 +45,7 @@ class CallbackCostConfig:
 
 
 def main(cfg: CallbackCostConfig) -> None:
-    env = Go2Env(env_config(cfg.num_envs, "grid"), device=cfg.device)
+    env = Go2Env(env_config(cfg.num_envs, "grid", project_hfield_collision=False), device=cfg.device)
     dev = env.wp_device
     guard = env.m.callback.contactfilter
     terrain = env.scene.terrain_geom

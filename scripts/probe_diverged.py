@@ -55,6 +55,7 @@ def main(cfg: ProbeConfig) -> None:
             "termination.diverged_lin_speed": 1e9,
             "sim.decimation": tcfg.env.sim.decimation * cfg.substeps_factor,
             "sim.guard_hfield_contacts": cfg.guard_hfield_contacts,
+            "sim.project_hfield_collision": False,  # the probe is of MuJoCo Warp's collision
         },
     )
     env.log_interval = cfg.steps + 1  # one log interval: the guard's count covers the whole probe

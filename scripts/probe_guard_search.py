@@ -82,7 +82,7 @@ class GuardSearchProbeConfig(PolicyProbeConfig):
 def main(cfg: GuardSearchProbeConfig) -> None:
     wp.config.quiet = True
     actor, tcfg = load_probe(cfg)
-    env = probe_env(cfg, tcfg, **{"sim.guard_hfield_contacts": True})
+    env = probe_env(cfg, tcfg, **{"sim.guard_hfield_contacts": True, "sim.project_hfield_collision": False})
     env.log_interval = cfg.steps + 1  # one log interval: the guard's count covers the whole probe
     m, d = env.m, env.d
     guard = m.callback.contactfilter

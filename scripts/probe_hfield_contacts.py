@@ -14,6 +14,7 @@ C has none, and prints the worst ones.
 """
 
 import argparse
+from dataclasses import replace
 
 import mujoco
 import mujoco_warp as mjw
@@ -33,7 +34,9 @@ def main() -> None:
     args = parser.parse_args()
     wp.config.quiet = True
     n = args.num_envs
-    env = Go2Env(EnvConfig(num_envs=n), device="cpu")
+    cfg = EnvConfig(num_envs=n)
+    # MuJoCo Warp's own collision of the feet and legs, as it was when this probe was written
+    env = Go2Env(replace(cfg, sim=replace(cfg.sim, project_hfield_collision=False)), device="cpu")
     state = env.curriculum_state_dict()
     state["terrain_level"] = np.random.default_rng(0).integers(0, env.num_levels, n).astype(np.int32)
     env.load_curriculum_state_dict(state)

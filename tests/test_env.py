@@ -330,12 +330,13 @@ def test_gim_dt_reaches_the_observer_and_the_export(device):
 
 def _feet_in_the_ground(device, n: int, depth: float) -> Go2Env:
     """n robots on the small grid's level 1 (slopes and rough ground), every base lowered until its
-    lowest foot sphere is `depth` inside the terrain, at rest."""
+    lowest foot sphere is `depth` inside the terrain, at rest, on MuJoCo Warp's guarded collision."""
     import mujoco
 
     from assets import go2
 
-    env = Go2Env(small_cfg(n, **{"init.random_episode_start": False}), device=device)
+    cfg = small_cfg(n, **{"init.random_episode_start": False, "sim.project_hfield_collision": False})
+    env = Go2Env(cfg, device=device)
     state = env.curriculum_state_dict()
     state["terrain_level"] = np.ones(n, np.int32)
     env.load_curriculum_state_dict(state)
@@ -365,7 +366,10 @@ def test_heightfield_guard_runs_in_the_step_and_is_logged(device):
     assert env.episode_log()["Robustness/hfield_contacts_rebuilt"].item() == rebuilt
     assert env.episode_log()["Robustness/hfield_contacts_rebuilt"].item() == 0  # per interval
 
-    off = Go2Env(small_cfg(2, **{"sim.guard_hfield_contacts": False}), device=device)
+    off = Go2Env(
+        small_cfg(2, **{"sim.guard_hfield_contacts": False, "sim.project_hfield_collision": False}),
+        device=device,
+    )
     assert off.m.callback.contactfilter is None
     off.mjm.geom_margin[off.mjm.geom("FL_foot").id] = 0.01
     with pytest.raises(ValueError, match="geom_margin"):
