@@ -20,7 +20,8 @@ if [ "$checks" = 1 ]; then
   nvidia-smi -L > "$out/checks/card.txt" 2>&1
   echo "${GIMWARP_COMMIT:-unknown}" > "$out/checks/commit.txt"
   check() { local name=$1 limit=$2; shift 2; echo "== $name: $*" | tee -a "$out/checks/commands.txt"
-    timeout "$limit" "$@" 2>&1 | grep -v '^Module' > "$out/checks/$name.txt"; tail -n "${TAIL:-4}" "$out/checks/$name.txt"; }
+    timeout "$limit" "$@" 2>&1 | grep -v '^Module' > "$out/checks/$name.txt"; tail -n "${TAIL:-4}" "$out/checks/$name.txt"
+    tar -C "$out" -czf "$out/checks.tgz" checks; }  # after each: a call cut short still returns the rest
   check gpu_tests 150 python -m pytest -q -p no:cacheprovider gpu_tests/test_ppo_cuda.py
   verdict=$(tail -n 1 "$out/checks/gpu_tests.txt")  # pytest -q's summary: "N passed[, ...] in T s"
   if [[ $verdict =~ ^[0-9]+\ passed ]] && [[ $verdict != *failed* ]] && [[ $verdict != *error* ]]; then
@@ -28,11 +29,11 @@ if [ "$checks" = 1 ]; then
   fi
   TAIL=8 check bench 200 python -m gimwarp.bench --device cuda --num-envs 4096 8192 16384 --steps 100 \
     --no-startup --json-out "$out/checks/bench.json"
-  check bench_guard 90 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 100 --no-startup \
-    --no-project-hfield-collision --json-out "$out/checks/bench_guard.json"
   graph=(); [ -f "$marker" ] && graph=(--cuda-graph --tf32)
   TAIL=8 check bench_learning 170 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 \
     --variants gimloco himloco himloco_tcn ppo "${graph[@]}" --json-out "$out/checks/bench_learning.json"
+  check bench_guard 90 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 100 --no-startup \
+    --no-project-hfield-collision --json-out "$out/checks/bench_guard.json"
 fi
 if [ -f "$marker" ]; then
   export TRAIN_ARGS="${TRAIN_ARGS:-} --overrides ppo.cuda_graph=true tf32_matmul=true"
@@ -46,5 +47,5 @@ if [ "$left" -ge 90 ]; then
   minutes=$(python3 -c "print(round($left / 60, 2))")
   bash scripts/train_chunk.sh "$variant" "$terrain" 9000 "$minutes" "$out/train" "$resume" || true
 fi
-tar -C "$out" -czf "$out/checks.tgz" checks && rm -rf "$out/checks"
+tar -C "$out" -czf "$out/checks.tgz" checks && rm -rf "$out/checks"  # the device tool returns <= 8 files
 ls -la "$out" "$out/train" 2>/dev/null || true
