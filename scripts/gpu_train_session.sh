@@ -8,6 +8,7 @@
 # into OUT_DIR/checks/; training then replays PPO's minibatch step as a CUDA graph with TF32 matmuls
 # only if that test passed (OUT_DIR/checks/graph.txt says which). CHECKS=0 goes straight to training
 # with the graph on if logs/graph_ok exists from an earlier call (the warm machine's disk).
+# ONLY=NAME,NAME runs those checks alone (gpu_tests, bench, bench_learning, bench_guard).
 # Training: scripts/train_chunk.sh into OUT_DIR/train (RUN_SUFFIX as exported by the caller).
 set -u
 out=$1 variant=$2 terrain=$3 resume=${4:-} budget=${5:-585} checks=${6:-1}
@@ -19,7 +20,9 @@ if [ "$checks" = 1 ]; then
   rm -f "$marker"
   nvidia-smi -L > "$out/checks/card.txt" 2>&1
   echo "${GIMWARP_COMMIT:-unknown}" > "$out/checks/commit.txt"
-  check() { local name=$1 limit=$2; shift 2; echo "== $name: $*" | tee -a "$out/checks/commands.txt"
+  check() { local name=$1 limit=$2; shift 2
+    [ -n "${ONLY:-}" ] && [[ ",$ONLY," != *",$name,"* ]] && return 0   # ONLY=gpu_tests,bench: a short call
+    echo "== $name: $*" | tee -a "$out/checks/commands.txt"
     timeout "$limit" "$@" 2>&1 | grep -v '^Module' > "$out/checks/$name.txt"; tail -n "${TAIL:-4}" "$out/checks/$name.txt"
     tar -C "$out" -czf "$out/checks.tgz" checks; }  # after each: a call cut short still returns the rest
   check gpu_tests 150 python -m pytest -q -p no:cacheprovider gpu_tests/test_ppo_cuda.py
