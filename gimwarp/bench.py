@@ -56,8 +56,9 @@ class BenchConfig:
     project_hfield_collision: bool = True
     """sim.project_hfield_collision (the env's default): the feet and legs collide with the terrain
     by the project's prism contacts (kernels/hfield_collision.py); --no-project-hfield-collision
-    measures MuJoCo Warp's collision with the guard (or without it: --no-hfield-guard). The raw ceiling stays
-    MuJoCo Warp's own collision of every geom (a second model of the same randomisation)."""
+    measures MuJoCo Warp's collision with the guard (or without it: --no-hfield-guard). The raw
+    ceiling stays MuJoCo Warp's own collision of every geom (a second model of the same
+    randomisation)."""
     resolution: float | None = None
     """Heightfield sample spacing of the grid in m; None: the config's (0.05). Measures its cost."""
     nconmax: int | None = None

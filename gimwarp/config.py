@@ -43,9 +43,9 @@ class SimConfig:
     contacts (kernels/hfield_collision.py: C MuJoCo's contacts, the 4 deepest per pair) instead of
     MuJoCo Warp's GJK/EPA heightfield collision; the guard is then not needed and not installed.
     On by default: on an H100 at 4096 envs it ran 0.79 of raw physics against the guard's 0.66
-    (NOTES.md "H100 figures, session 9"), and a CPU grid run learned the same course as the guarded
-    env (NOTES.md "Does the project collision learn like the guarded env?"). Off: MuJoCo Warp's
-    collision, guarded by guard_hfield_contacts."""
+    (gimwarp.bench, 100 env steps, commit 299cb5b, NOTES.md "H100 figures, session 9"), and a CPU
+    grid run learned the same course as the guarded env (NOTES.md "Does the project collision learn
+    like the guarded env?"). Off: MuJoCo Warp's collision, guarded by guard_hfield_contacts."""
     compile_workers: int | None = None
     """Threads that compile the Warp modules of the first reset and step in parallel when the env
     is built (gimwarp.precompile); 1: Warp's own one-at-a-time compile at each module's first

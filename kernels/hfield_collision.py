@@ -19,9 +19,10 @@ gets what MuJoCo Warp would have written. Run as MuJoCo Warp's contactfilter cal
 collision) on pairs the model keeps out of MuJoCo Warp's collision (gimwarp/env_setup.py zeroes
 their contype and conaffinity for put_model). Margin and gap must be 0 and the field unrotated.
 
-The env's default (sim.project_hfield_collision): on an H100 at 4096 envs (gimwarp.bench, NOTES.md
-"H100 figures, session 9") the env ran 430 K env steps/s on these contacts against 352 K with MuJoCo
-Warp's guarded ones (and 512 K on its unguarded, faulty ones), before the block reject below.
+The env's default (sim.project_hfield_collision): on an H100 at 4096 envs (gimwarp.bench, 100 env
+steps, commit 299cb5b, NOTES.md "H100 figures, session 9") the env ran 430 K env steps/s on these
+contacts against 352 K with MuJoCo Warp's guarded ones (and 512 K on its unguarded, faulty ones),
+before the block reject below.
 """
 
 import functools

@@ -26,7 +26,8 @@ if [ "$checks" = 1 ]; then
     timeout "$limit" "$@" 2>&1 | grep -v '^Module' > "$out/checks/$name.txt"; tail -n "${TAIL:-4}" "$out/checks/$name.txt"
     tar -C "$out" -czf "$out/checks.tgz" checks; }  # after each: a call cut short still returns the rest
   check gpu_tests 150 python -m pytest -q -p no:cacheprovider gpu_tests/test_ppo_cuda.py
-  verdict=$(tail -n 1 "$out/checks/gpu_tests.txt")  # pytest -q's summary: "N passed[, ...] in T s"
+  # pytest -q's summary, "N passed[, ...] in T s"; empty when ONLY skips the test
+  verdict=$(tail -n 1 "$out/checks/gpu_tests.txt" 2>/dev/null)
   if [[ $verdict =~ ^[0-9]+\ passed ]] && [[ $verdict != *failed* ]] && [[ $verdict != *error* ]]; then
     touch "$marker"
   fi

@@ -14,7 +14,6 @@ C has none, and prints the worst ones.
 """
 
 import argparse
-from dataclasses import replace
 
 import mujoco
 import mujoco_warp as mjw
@@ -23,7 +22,7 @@ import torch
 import warp as wp
 
 from assets import go2
-from gimwarp.config import EnvConfig
+from gimwarp.bench import env_config
 from gimwarp.env import Go2Env
 
 
@@ -34,9 +33,8 @@ def main() -> None:
     args = parser.parse_args()
     wp.config.quiet = True
     n = args.num_envs
-    cfg = EnvConfig(num_envs=n)
     # MuJoCo Warp's own collision of the feet and legs, as it was when this probe was written
-    env = Go2Env(replace(cfg, sim=replace(cfg.sim, project_hfield_collision=False)), device="cpu")
+    env = Go2Env(env_config(n, "grid", project_hfield_collision=False), device="cpu")
     state = env.curriculum_state_dict()
     state["terrain_level"] = np.random.default_rng(0).integers(0, env.num_levels, n).astype(np.int32)
     env.load_curriculum_state_dict(state)
