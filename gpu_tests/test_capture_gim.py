@@ -26,7 +26,7 @@ def test_update_in_cuda_graph(device):
 def test_tiled_kernel_matches_generic_on_cuda(device):
     """The CUDA default (tiled state store, TILE_BLOCK threads) and a 64-thread block, bit for bit
     against the generic kernel, with the last block partly past the 37 x 45 rows."""
-    from kernels.gim import TILE_BLOCK
+    from kernels.gim_update import TILE_BLOCK
     from tests.test_gim import _compare_with_generic
 
     for block_dim in (TILE_BLOCK, 64):

@@ -27,7 +27,8 @@ import time
 import torch
 import warp as wp
 
-from kernels.gim import TILE_BLOCK, GIMObserver, encode_window_per_channel
+from kernels.gim import GIMObserver
+from kernels.gim_update import TILE_BLOCK, encode_window_per_channel
 
 NUM_CHANNELS = 45
 LATENT = 19  # HIMloco: 3 velocity + 16 latent
@@ -209,7 +210,7 @@ def main(args: BenchGIMConfig) -> None:
     name = torch.cuda.get_device_name(tdev) if device.is_cuda else (platform.processor() or "cpu")
     print(f"device: {device} ({name}); warp {wp.__version__}; torch {torch.__version__}")
     print(f"GIM: {NUM_CHANNELS} channels, dim {args.dim}, window {args.window}")
-    # Bytes the direct ring form must move per (env, channel) per step (see kernels/gim.py).
+    # Bytes the direct ring form must move per (env, channel) per step (see kernels/gim_update.py).
     bytes_per = 4 * args.window + 4 * args.dim + 8
 
     print()

@@ -29,7 +29,7 @@ MODULES = (
     "kernels.randomisation",
     "kernels.heightfield",
     "kernels.hfield_contacts",
-    "kernels.gim",
+    "kernels.gim_update",
 )
 
 

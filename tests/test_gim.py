@@ -14,18 +14,14 @@ import scipy.linalg as sl
 import torch
 import warp as wp
 
-from kernels.gim import (
+from kernels.gim import MAX_WINDOW, GIMObserver, encode_history_torch, gim_matrices, window_weights
+from kernels.gim_update import (
     MAX_UNROLLED_LOOP,
     MAX_UNROLLED_TERMS,
-    MAX_WINDOW,
-    GIMObserver,
     _encode_window_for,
-    encode_history_torch,
     encode_window,
     encode_window_per_channel,
-    gim_matrices,
     unrolls,
-    window_weights,
 )
 
 U32 = 2.0**-24

@@ -22,7 +22,7 @@ PROJECT_KERNELS = (
     "_advance_step",
     "_compute_observations",  # kernels/observations.py
     "_update_history",
-    "_encode_window",  # kernels/gim.py
+    "_encode_window",  # kernels/gim_update.py
     "_resample_actuation",  # kernels/randomisation.py
     "_sample_commands",  # kernels/commands.py
 )
@@ -54,7 +54,8 @@ def test_profile_lists_the_project_kernels_and_the_shares_add_up(report):
     su = report["startup"]
     assert su["s_first_step"] > 0 and su["modules_loaded"] == sum(r["modules"] for r in su["module_loads"])
     text = format_report(report, top=None)
-    for name in (*PROJECT_KERNELS, "per stage", "per source", "kernels.gim", "mujoco_warp", "start-up"):
+    sections = ("per stage", "per source", "kernels.gim_update", "mujoco_warp", "start-up")
+    for name in (*PROJECT_KERNELS, *sections):
         assert name in text, name
 
 
