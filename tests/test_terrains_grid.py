@@ -2,6 +2,7 @@
 
 import dataclasses
 import time
+import warnings
 
 import numpy as np
 import pytest
@@ -40,6 +41,18 @@ def test_himloco_columns():
     counts = {t: names.count(t) for t in set(names)}
     assert counts == {"slope_up": 1, "slope_down": 1, "rough_slope": 4, "stairs_up": 6, "stairs_down": 6,
                       "discrete": 2}  # fmt: skip
+
+
+def test_types_without_a_column_are_named():
+    """Three columns of HIMloco's six types (cumulative 0.05, 0.10, 0.30, 0.60, 0.90, 1.0): columns
+    0, 1, 2 take the first type past 0.001, 0.334, 0.668, and the three others are named."""
+    with pytest.warns(UserWarning, match="get no column with cols=3") as record:
+        names = column_types(GridConfig(cols=3))
+    assert names == ["slope_up", "stairs_up", "stairs_down"]
+    assert "['slope_down', 'rough_slope', 'discrete']" in str(record[0].message)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the default 20 columns hold every type
+        column_types(GridConfig())
 
 
 def test_heightfield_equals_surface_away_from_edges(grid):
