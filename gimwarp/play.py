@@ -8,8 +8,9 @@ The env is the checkpoint's training env (its terrain, commands and randomisatio
 envs that start their episodes at step 0. Each step the actor's mean action drives it (no sampling).
 
 Video: every `render_every` steps the first `render_envs` worlds are drawn on the host: their qpos is
-copied from the MuJoCo Warp state into one host MjData, mj_forward, and mujoco.Renderer draws it with
-a camera that follows that robot's base; the frame is a grid of tiles, one per env, each captioned
+copied from the MuJoCo Warp state into a host MjData, mj_forward, and mujoco.Renderer draws it with
+a camera that follows that robot's base, on the terrain within `render_radius` of it (a window of the
+heightfield that moves with the robot); the frame is a grid of tiles, one per env, each captioned
 with the command (vx, vy, wz) and the measured base-frame velocity. MP4 goes through imageio (with
 imageio-ffmpeg) or an `ffmpeg` on PATH; GIF needs only PIL (matplotlib's dependency).
 
@@ -89,6 +90,9 @@ class PlayConfig:
     """Camera elevation, degrees."""
     plot_env: int = 0
     """Env whose tracking is plotted."""
+    render_radius: float | None = 12.0
+    """Draw the terrain within this many metres of each followed robot (WindowRecorder; software
+    OpenGL took 8.9 s a tile for the default grid's whole heightfield, 0.37 s for 12 m); None: all."""
     eval_mode: bool = False
     """Run the env in evaluation mode (commands resampled every eval_command_interval steps, no
     curricula) instead of the training settings."""
@@ -192,6 +196,48 @@ class Recorder:
 
     def close(self) -> None:
         self.renderer.close()
+
+
+class WindowRecorder:
+    """A Recorder that draws only the terrain within `radius` m of the robot it follows.
+
+    Software OpenGL (Mesa's, on a machine without a GPU) draws every heightfield triangle twice a
+    frame (the Go2 scene's light casts shadows): one 480 x 360 tile of the default grid (4201 x 2601
+    samples at 0.05 m) took 8.9 s on 2 CPU cores, a window of radius 12 m 0.37 s. Its model is
+    gimwarp.scene.window_scene's; when the followed base has gone radius / 4 from the window's
+    centre, a window around it replaces it (a new model and renderer, 0.4 s), so the ground in view
+    is the terrain's own samples to at least 3/4 radius from the robot.
+    """
+
+    def __init__(self, grid, radius: float, xy, width: int, height: int, **camera):
+        self.grid, self.radius = grid, float(radius)
+        self.size, self.camera = (width, height), camera
+        self.moves = -1
+        """Times the window has moved."""
+        self.recorder = None
+        self._move_to(float(xy[0]), float(xy[1]))
+
+    def render(self, qpos: np.ndarray, lookat: np.ndarray) -> np.ndarray:
+        if np.max(np.abs(np.asarray(lookat[:2]) - self.centre)) > self.radius / 4:
+            self._move_to(float(lookat[0]), float(lookat[1]))
+        return self.recorder.render(qpos, lookat)
+
+    def _move_to(self, x: float, y: float) -> None:
+        from gimwarp.scene import window_scene
+        from terrains.mujoco_scene import hfield_window
+
+        centre = hfield_window(self.grid, x, y, self.radius)[2][:2]
+        if self.recorder is not None:
+            if np.array_equal(centre, self.centre):
+                return  # held at the terrain's edge
+            self.recorder.close()
+        self.mjm = window_scene(self.grid, x, y, self.radius)
+        self.recorder = Recorder(self.mjm, *self.size, **self.camera)
+        self.centre = centre
+        self.moves += 1
+
+    def close(self) -> None:
+        self.recorder.close()
 
 
 def _font(size: int):
@@ -387,6 +433,8 @@ def play(cfg: PlayConfig) -> dict:
         raise ValueError(f"--plot-env {cfg.plot_env} is not an env of --num-envs {cfg.num_envs}")
     if (cfg.video or cfg.usd) and cfg.render_envs < 1:
         raise ValueError("--render-envs must be >= 1")
+    if cfg.render_radius is not None and not cfg.render_radius > 0:
+        raise ValueError(f"--render-radius must be > 0 m or None (all the terrain), got {cfg.render_radius}")
     video = None
     backend = None
     if cfg.video:
@@ -407,12 +455,22 @@ def play(cfg: PlayConfig) -> dict:
     n_show = min(cfg.render_envs, cfg.num_envs)
     mjm = env.mjm
     base_body = env.base_body
-    recorder = None
+    recorders = None
     if cfg.video:
         video.fps = 1.0 / (env.dt * cfg.render_every)
-        recorder = Recorder(
-            mjm, cfg.width, cfg.height, cfg.camera_distance, cfg.camera_azimuth, cfg.camera_elevation
+        camera = dict(
+            distance=cfg.camera_distance, azimuth=cfg.camera_azimuth, elevation=cfg.camera_elevation
         )
+        if cfg.render_radius is None:
+            shared = Recorder(mjm, cfg.width, cfg.height, **camera)
+            recorders = [shared] * n_show
+        else:
+            starts = env.base_pos.numpy()
+            grid = env.scene.grid
+            recorders = [
+                WindowRecorder(grid, cfg.render_radius, starts[k], cfg.width, cfg.height, **camera)
+                for k in range(n_show)
+            ]
     host = None
     if cfg.usd:
         import mujoco
@@ -437,7 +495,7 @@ def play(cfg: PlayConfig) -> dict:
         cmd, lin, ang = env.command.numpy(), env.base_lin_vel.numpy(), env.base_ang_vel.numpy()
         images = []
         for k in range(n_show):
-            img = recorder.render(qpos[k], env.base_pos.numpy()[k])
+            img = recorders[k].render(qpos[k], env.base_pos.numpy()[k])
             c, v, w = cmd[k], lin[k], ang[k]
             images.append(
                 caption(
@@ -458,7 +516,7 @@ def play(cfg: PlayConfig) -> dict:
         qpos = env.d.qpos.numpy()
         if poses is not None:
             record_poses(0, qpos)
-        if recorder is not None:
+        if recorders is not None:
             draw(qpos, 0)
         for t in range(cfg.steps):
             # The command this step tracks; its velocity is measured after the step.
@@ -472,15 +530,16 @@ def play(cfg: PlayConfig) -> dict:
             if done_np[cfg.plot_env]:
                 resets.append((t + 1) * env.dt)
                 measured[t] = np.nan  # the state after a reset is the new episode's
-            if poses is not None or (recorder is not None and (t + 1) % cfg.render_every == 0):
+            if poses is not None or (recorders is not None and (t + 1) % cfg.render_every == 0):
                 qpos = env.d.qpos.numpy()
                 if poses is not None:
                     record_poses(t + 1, qpos)
-                if recorder is not None and (t + 1) % cfg.render_every == 0:
+                if recorders is not None and (t + 1) % cfg.render_every == 0:
                     draw(qpos, t + 1)
     out: dict = {"backend": backend, "frames": frames, "base_body": base_body}
-    if recorder is not None:
-        recorder.close()
+    if recorders is not None:
+        for r in set(recorders):
+            r.close()
         video.close()
         out["video"] = cfg.video
     if cfg.plot:

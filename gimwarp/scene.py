@@ -11,7 +11,7 @@ import numpy as np
 from assets import go2
 from gimwarp.config import EnvConfig
 from terrains.grid import GridConfig, TerrainGrid, build_grid
-from terrains.mujoco_scene import add_terrain
+from terrains.mujoco_scene import add_terrain, hfield_window
 
 TERRAIN_GEOM = "terrain"
 
@@ -76,3 +76,12 @@ def build_scene(cfg: EnvConfig) -> Scene:
         terrain_geom=mjm.geom(TERRAIN_GEOM).id,
         terrain_seconds=terrain_seconds,
     )
+
+
+def window_scene(grid: TerrainGrid, x: float, y: float, radius: float) -> mujoco.MjModel:
+    """The Go2 on the part of `grid` within `radius` m of (x, y) (terrains.mujoco_scene.hfield_window),
+    for drawing only: the same bodies, joints and visuals as build_scene's model (qpos carries over),
+    a heightfield of constant shape whose samples gimwarp.play moves along with the robot."""
+    spec = mujoco.MjSpec.from_file(str(go2.GO2_XML))
+    add_terrain(spec, grid, name=TERRAIN_GEOM, remove_geom="floor", arrays=hfield_window(grid, x, y, radius))
+    return spec.compile()

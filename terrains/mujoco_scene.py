@@ -34,6 +34,31 @@ def hfield_arrays(terrain: TerrainGrid) -> tuple[np.ndarray, np.ndarray, np.ndar
     return data.astype(np.float32), size, pos
 
 
+def hfield_window(
+    terrain: TerrainGrid, x: float, y: float, radius: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[int, int]]:
+    """hfield_arrays of a square of the terrain around (x, y): the samples within ``radius`` m
+    (2 round(radius / res) + 1 a side, fewer where the field is smaller), centred on the sample
+    nearest (x, y) and moved inside the field where it would cross the edge. The same samples at the
+    same world positions, so the window's surface is the terrain's; its shape depends only on radius.
+    Returns (data, size, pos, (row0, col0)), the last the window's first sample in the terrain."""
+    if not radius > 0:
+        raise ValueError(f"hfield_window: radius must be > 0 m, got {radius!r}")
+    nrow, ncol = terrain.heights.shape
+    res = terrain.resolution
+    half = int(round(radius / res))
+    n_r, n_c = min(2 * half + 1, nrow), min(2 * half + 1, ncol)
+    r0 = int(np.clip(round((y - terrain.y0) / res) - half, 0, nrow - n_r))
+    c0 = int(np.clip(round((x - terrain.x0) / res) - half, 0, ncol - n_c))
+    h = terrain.heights[r0 : r0 + n_r, c0 : c0 + n_c].astype(np.float64)
+    lo, hi = float(h.min()), float(h.max())
+    elev = max(hi - lo, _MIN_ELEVATION)
+    rx, ry = (n_c - 1) * res / 2, (n_r - 1) * res / 2
+    size = np.array([rx, ry, elev, 0.0])
+    pos = np.array([terrain.x0 + c0 * res + rx, terrain.y0 + r0 * res + ry, lo])
+    return ((h - lo) / elev).astype(np.float32), size, pos, (r0, c0)
+
+
 def add_terrain(
     spec: mujoco.MjSpec,
     terrain: TerrainGrid,
@@ -45,6 +70,7 @@ def add_terrain(
     base_thickness: float = 1.0,
     rgba: tuple[float, float, float, float] = (0.6, 0.65, 0.7, 1.0),
     remove_geom: str | None = None,
+    arrays: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> str:
     """Add the terrain heightfield (asset `name`) and a world geom `name`; returns the geom name.
 
@@ -60,6 +86,8 @@ def add_terrain(
         rgba: colour.
         remove_geom: name of a geom to delete first (e.g. the scene's "floor" plane, which would
             otherwise cut through every tile that goes below z = 0).
+        arrays: (data, size, pos) to place instead of the whole terrain's (hfield_window's first
+            three, for drawing a part of it).
     """
     if remove_geom is not None:
         try:
@@ -69,7 +97,7 @@ def add_terrain(
         if geom is None:
             raise ValueError(f"add_terrain: remove_geom={remove_geom!r} is not a geom of this spec")
         spec.delete(geom)
-    data, size, pos = hfield_arrays(terrain)
+    data, size, pos = hfield_arrays(terrain) if arrays is None else [np.array(a) for a in arrays[:3]]
     size[3] = base_thickness
     nrow, ncol = data.shape
     spec.add_hfield(name=name, nrow=nrow, ncol=ncol, size=size.tolist(), userdata=data.ravel().tolist())

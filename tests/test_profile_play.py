@@ -148,6 +148,8 @@ def test_bad_play_flags_fail_before_any_work(tmp_path):
         play_mod.play(play_mod.PlayConfig(checkpoint="none.pt", video=str(tmp_path / "x.avi")))
     with pytest.raises(ValueError, match="--plot-env"):
         play_mod.play(play_mod.PlayConfig(checkpoint="none.pt", num_envs=2, plot_env=2))
+    with pytest.raises(ValueError, match="--render-radius"):
+        play_mod.play(play_mod.PlayConfig(checkpoint="none.pt", render_radius=0.0))
 
 
 def test_the_exported_onnx_policy_plays_like_its_checkpoint(tmp_path, checkpoint, device):
@@ -194,3 +196,46 @@ def test_the_robot_is_drawn_close_up_in_a_large_scene(backend):
         recorder.close()
     centre = np.abs(near - empty)[16:32, 22:42].mean()
     assert centre > 20.0, centre  # the robot fills the middle of the frame
+
+
+def test_the_terrain_window_follows_the_robot(backend):
+    """WindowRecorder moves its window of the terrain once the base has gone radius / 4 from the
+    window's centre, and then draws what a window made there from scratch draws."""
+    import mujoco
+
+    from gimwarp.scene import window_scene
+    from terrains.grid import GridConfig, build_grid
+
+    grid = build_grid(GridConfig(rows=2, cols=2, border=1.0, resolution=0.1,
+                                 proportions={"stairs_up": 0.5, "discrete": 0.5}))  # fmt: skip
+    radius, camera = 2.0, dict(distance=1.5, azimuth=90.0, elevation=-30.0)
+    start, near, far = np.array([5.0, 5.0, 0.4]), np.array([5.4, 5.3, 0.4]), np.array([8.0, 6.0, 0.4])
+    rec = play_mod.WindowRecorder(grid, radius, start, 64, 48, **camera)
+    home = mujoco.MjData(rec.mjm)
+    mujoco.mj_resetData(rec.mjm, home)
+
+    def at(xyz):
+        q = home.qpos.copy()
+        q[:3] = xyz
+        return q
+
+    try:
+        rec.render(at(start), start)
+        rec.render(at(near), near)
+        assert rec.moves == 0  # within radius / 4
+        moved = rec.render(at(far), far).astype(np.float32)
+        assert rec.moves == 1
+        np.testing.assert_allclose(rec.centre, [8.0, 6.0], atol=1e-9)  # on a sample: 0.1 m grid
+    finally:
+        rec.close()
+    fresh, stale = (
+        play_mod.Recorder(window_scene(grid, x, y, radius), 64, 48, **camera) for x, y in ((8, 6), (5, 5))
+    )
+    try:
+        want = fresh.render(at(far), far).astype(np.float32)
+        unmoved = stale.render(at(far), far).astype(np.float32)
+    finally:
+        fresh.close()
+        stale.close()
+    assert np.abs(moved - want).max() == 0.0
+    assert np.abs(unmoved - want).mean() > 5.0  # the test can tell: the old window lies elsewhere

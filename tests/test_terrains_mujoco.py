@@ -8,7 +8,7 @@ import warp as wp
 from assets import go2
 from kernels.heightfield import sample_heights
 from terrains.grid import GridConfig, build_grid
-from terrains.mujoco_scene import add_terrain
+from terrains.mujoco_scene import add_terrain, hfield_arrays, hfield_window
 
 ROW = 1  # d = 0.25 for the drop test: a PD hold at q0 (no policy) stands on 5.7 deg / 9.5 cm steps
 TYPES = ["flat", "slope_up", "slope_down", "rough_slope", "stairs_up", "stairs_down", "discrete",
@@ -85,6 +85,34 @@ def test_mj_ray_uses_the_cell_diagonal():
     # data[r=1, c=0] = 1 (the -x,+y corner); split along (0,0)-(1,1): the lower-right triangle is flat
     z = _mj_ray_down(m, np.array([0.3, -0.3]), np.array([-0.3, 0.3]))
     np.testing.assert_allclose(z, [0.0, 0.6], atol=1e-6)
+
+
+def test_a_window_of_the_terrain_is_the_terrain_there(grid):
+    """gimwarp.play draws a window of the terrain: C MuJoCo's rays on a model of the window alone
+    meet the terrain's own surface inside it (float32 data renormalised to the window's range:
+    1e-5 m), its samples sit on the terrain's, and it stays inside the field at the edges."""
+    res = grid.resolution
+    nrow, ncol = grid.heights.shape
+    x, y = grid.x0 + 20.04, grid.y0 + 41.97  # a stairs tile, near its edge
+    data, size, pos, (r0, c0) = hfield_window(grid, x, y, radius=2.0)
+    assert data.shape == (41, 41)
+    assert (r0, c0) == (round((y - grid.y0) / res) - 20, round((x - grid.x0) / res) - 20)
+    np.testing.assert_allclose(pos[:2] - size[:2], [grid.x0 + c0 * res, grid.y0 + r0 * res], atol=1e-9)
+    spec = mujoco.MjSpec()
+    add_terrain(spec, grid, arrays=(data, size, pos))
+    m = spec.compile()
+    rng = np.random.default_rng(1)
+    px = rng.uniform(pos[0] - size[0] + 1e-3, pos[0] + size[0] - 1e-3, 400)
+    py = rng.uniform(pos[1] - size[1] + 1e-3, pos[1] + size[1] - 1e-3, 400)
+    np.testing.assert_allclose(_mj_ray_down(m, px, py), grid.height_at(px, py), atol=1e-5)
+    # at the edges the window moves inside the field; larger than the field it is the whole field
+    assert hfield_window(grid, grid.x0 - 5.0, grid.y0 - 5.0, 2.0)[3] == (0, 0)
+    assert hfield_window(grid, 1e3, 1e3, 2.0)[3] == (nrow - 41, ncol - 41)
+    whole = hfield_window(grid, 0.0, 0.0, 1e3)
+    for got, want in zip(whole[:3], hfield_arrays(grid), strict=True):
+        np.testing.assert_allclose(got, want, atol=1e-12)
+    with pytest.raises(ValueError, match="radius"):
+        hfield_window(grid, 0.0, 0.0, 0.0)
 
 
 def test_add_terrain_into_go2_scene(grid):
