@@ -212,29 +212,31 @@ class WindowRecorder:
     def __init__(self, grid, radius: float, xy, width: int, height: int, **camera):
         self.grid, self.radius = grid, float(radius)
         self.size, self.camera = (width, height), camera
-        self.moves = -1
+        self.moves = 0
         """Times the window has moved."""
-        self.recorder = None
-        self._move_to(float(xy[0]), float(xy[1]))
+        self._show(self._window_at(xy))
 
     def render(self, qpos: np.ndarray, lookat: np.ndarray) -> np.ndarray:
         if np.max(np.abs(np.asarray(lookat[:2]) - self.centre)) > self.radius / 4:
-            self._move_to(float(lookat[0]), float(lookat[1]))
+            window = self._window_at(lookat)
+            if not np.array_equal(window[2][:2], self.centre):  # else held at the terrain's edge
+                self.recorder.close()
+                self._show(window)
+                self.moves += 1
         return self.recorder.render(qpos, lookat)
 
-    def _move_to(self, x: float, y: float) -> None:
-        from gimwarp.scene import window_scene
+    def _window_at(self, xy) -> tuple:
         from terrains.mujoco_scene import hfield_window
 
-        centre = hfield_window(self.grid, x, y, self.radius)[2][:2]
-        if self.recorder is not None:
-            if np.array_equal(centre, self.centre):
-                return  # held at the terrain's edge
-            self.recorder.close()
-        self.mjm = window_scene(self.grid, x, y, self.radius)
+        return hfield_window(self.grid, float(xy[0]), float(xy[1]), self.radius)
+
+    def _show(self, window: tuple) -> None:
+        """Draw from now on with a model of this window (hfield_window's result)."""
+        from gimwarp.scene import window_scene
+
+        self.mjm = window_scene(self.grid, window)
         self.recorder = Recorder(self.mjm, *self.size, **self.camera)
-        self.centre = centre
-        self.moves += 1
+        self.centre = window[2][:2]
 
     def close(self) -> None:
         self.recorder.close()

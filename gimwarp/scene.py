@@ -11,7 +11,7 @@ import numpy as np
 from assets import go2
 from gimwarp.config import EnvConfig
 from terrains.grid import GridConfig, TerrainGrid, build_grid
-from terrains.mujoco_scene import add_terrain, hfield_window
+from terrains.mujoco_scene import add_terrain
 
 TERRAIN_GEOM = "terrain"
 
@@ -78,10 +78,9 @@ def build_scene(cfg: EnvConfig) -> Scene:
     )
 
 
-def window_scene(grid: TerrainGrid, x: float, y: float, radius: float) -> mujoco.MjModel:
-    """The Go2 on the part of `grid` within `radius` m of (x, y) (terrains.mujoco_scene.hfield_window),
-    for drawing only: the same bodies, joints and visuals as build_scene's model (qpos carries over),
-    a heightfield of constant shape whose samples gimwarp.play moves along with the robot."""
+def window_scene(grid: TerrainGrid, window: tuple) -> mujoco.MjModel:
+    """The Go2 on a window of `grid` (terrains.mujoco_scene.hfield_window's result), for drawing
+    only: the same bodies, joints and visuals as build_scene's model (qpos carries over)."""
     spec = mujoco.MjSpec.from_file(str(go2.GO2_XML))
-    add_terrain(spec, grid, name=TERRAIN_GEOM, remove_geom="floor", arrays=hfield_window(grid, x, y, radius))
+    add_terrain(spec, grid, name=TERRAIN_GEOM, remove_geom="floor", arrays=window)
     return spec.compile()

@@ -20,18 +20,21 @@ from terrains.grid import TerrainGrid
 _MIN_ELEVATION = 1e-3
 
 
-def hfield_arrays(terrain: TerrainGrid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The heightfield as MuJoCo wants it: (data (nrow, ncol) in [0, 1], size (4,), geom pos (3,))."""
-    h = terrain.heights.astype(np.float64)
+def _as_hfield(heights: np.ndarray, x0: float, y0: float, res: float):
+    """(data in [0, 1], size, geom pos) of heights whose sample (r, c) lies at (x0 + c res, y0 + r res)."""
+    h = heights.astype(np.float64)
     lo, hi = float(h.min()), float(h.max())
     elev = max(hi - lo, _MIN_ELEVATION)
-    data = (h - lo) / elev
     nrow, ncol = h.shape
-    res = terrain.resolution
     rx, ry = (ncol - 1) * res / 2, (nrow - 1) * res / 2
     size = np.array([rx, ry, elev, 0.0])
-    pos = np.array([terrain.x0 + rx, terrain.y0 + ry, lo])
-    return data.astype(np.float32), size, pos
+    pos = np.array([x0 + rx, y0 + ry, lo])
+    return ((h - lo) / elev).astype(np.float32), size, pos
+
+
+def hfield_arrays(terrain: TerrainGrid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The heightfield as MuJoCo wants it: (data (nrow, ncol) in [0, 1], size (4,), geom pos (3,))."""
+    return _as_hfield(terrain.heights, terrain.x0, terrain.y0, terrain.resolution)
 
 
 def hfield_window(
@@ -50,13 +53,8 @@ def hfield_window(
     n_r, n_c = min(2 * half + 1, nrow), min(2 * half + 1, ncol)
     r0 = int(np.clip(round((y - terrain.y0) / res) - half, 0, nrow - n_r))
     c0 = int(np.clip(round((x - terrain.x0) / res) - half, 0, ncol - n_c))
-    h = terrain.heights[r0 : r0 + n_r, c0 : c0 + n_c].astype(np.float64)
-    lo, hi = float(h.min()), float(h.max())
-    elev = max(hi - lo, _MIN_ELEVATION)
-    rx, ry = (n_c - 1) * res / 2, (n_r - 1) * res / 2
-    size = np.array([rx, ry, elev, 0.0])
-    pos = np.array([terrain.x0 + c0 * res + rx, terrain.y0 + r0 * res + ry, lo])
-    return ((h - lo) / elev).astype(np.float32), size, pos, (r0, c0)
+    heights = terrain.heights[r0 : r0 + n_r, c0 : c0 + n_c]
+    return (*_as_hfield(heights, terrain.x0 + c0 * res, terrain.y0 + r0 * res, res), (r0, c0))
 
 
 def add_terrain(

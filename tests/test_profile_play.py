@@ -205,6 +205,7 @@ def test_the_terrain_window_follows_the_robot(backend):
 
     from gimwarp.scene import window_scene
     from terrains.grid import GridConfig, build_grid
+    from terrains.mujoco_scene import hfield_window
 
     grid = build_grid(GridConfig(rows=2, cols=2, border=1.0, resolution=0.1,
                                  proportions={"stairs_up": 0.5, "discrete": 0.5}))  # fmt: skip
@@ -229,7 +230,8 @@ def test_the_terrain_window_follows_the_robot(backend):
     finally:
         rec.close()
     fresh, stale = (
-        play_mod.Recorder(window_scene(grid, x, y, radius), 64, 48, **camera) for x, y in ((8, 6), (5, 5))
+        play_mod.Recorder(window_scene(grid, hfield_window(grid, x, y, radius)), 64, 48, **camera)
+        for x, y in ((8, 6), (5, 5))
     )
     try:
         want = fresh.render(at(far), far).astype(np.float32)
