@@ -92,7 +92,7 @@ class PlayConfig:
     """Env whose tracking is plotted."""
     render_radius: float | None = 12.0
     """Draw the terrain within this many metres of each followed robot (WindowRecorder; software
-    OpenGL took 8.9 s a tile for the default grid's whole heightfield, 0.37 s for 12 m); None: all."""
+    OpenGL took 7.5 s a tile for the default grid's whole heightfield, 0.32 s for 12 m); None: all."""
     eval_mode: bool = False
     """Run the env in evaluation mode (commands resampled every eval_command_interval steps, no
     curricula) instead of the training settings."""
@@ -203,9 +203,10 @@ class WindowRecorder:
 
     Software OpenGL (Mesa's, on a machine without a GPU) draws every heightfield triangle twice a
     frame (the Go2 scene's light casts shadows): one 480 x 360 tile of the default grid (4201 x 2601
-    samples at 0.05 m) took 8.9 s on 2 CPU cores, a window of radius 12 m 0.37 s. Its model is
+    samples at 0.05 m) took 7.5 s on 2 CPU cores, a window of radius 12 m 0.32 s
+    (scripts/probe_render_cost.py, commit e78a981). Its model is
     gimwarp.scene.window_scene's; when the followed base has gone radius / 4 from the window's
-    centre, a window around it replaces it (a new model and renderer, 0.4 s), so the ground in view
+    centre, a window around it replaces it (a new model and renderer, 0.3 s), so the ground in view
     is the terrain's own samples to at least 3/4 radius from the robot.
     """
 
