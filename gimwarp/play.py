@@ -167,7 +167,18 @@ NEAR_M, FAR_M = 0.05, 200.0
 class Recorder:
     """Host-side drawing of worlds of the MuJoCo Warp state with mujoco.Renderer."""
 
-    def __init__(self, mjm, width: int, height: int, distance: float, azimuth: float, elevation: float):
+    def __init__(
+        self,
+        mjm,
+        width: int,
+        height: int,
+        distance: float,
+        azimuth: float,
+        elevation: float,
+        haze: tuple[float, float] | None = None,
+    ):
+        """haze: (start, end) distances from the camera, m, of a linear fog of the model's fog
+        colour, opaque from `end` on; None draws no fog."""
         import mujoco
 
         self.mujoco = mujoco
@@ -180,11 +191,14 @@ class Recorder:
         extent = float(mjm.stat.extent)
         mjm.vis.map.znear = NEAR_M / extent
         mjm.vis.map.zfar = max(FAR_M, 4.0 * distance) / extent
+        if haze is not None:
+            mjm.vis.map.fogstart, mjm.vis.map.fogend = haze[0] / extent, haze[1] / extent
         self.data = mujoco.MjData(mjm)
         self.renderer = mujoco.Renderer(mjm, height, width)
         self.camera = mujoco.MjvCamera()
         self.camera.type = mujoco.mjtCamera.mjCAMERA_FREE
         self.camera.distance, self.camera.azimuth, self.camera.elevation = distance, azimuth, elevation
+        self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_FOG] = haze is not None
 
     def render(self, qpos: np.ndarray, lookat: np.ndarray) -> np.ndarray:
         """(H, W, 3) uint8 image of one world at qpos, the camera looking at `lookat`."""
@@ -207,7 +221,8 @@ class WindowRecorder:
     (scripts/probe_render_cost.py, commit e78a981). Its model is
     gimwarp.scene.window_scene's; when the followed base has gone radius / 4 from the window's
     centre, a window around it replaces it (a new model and renderer, 0.3 s), so the ground in view
-    is the terrain's own samples to at least 3/4 radius from the robot.
+    is the terrain's own samples to at least 3/4 radius from the robot. A haze of the sky's horizon
+    colour covers the ground from there on, where the window ends.
     """
 
     def __init__(self, grid, radius: float, xy, width: int, height: int, **camera):
@@ -215,6 +230,12 @@ class WindowRecorder:
         self.size, self.camera = (width, height), camera
         self.moves = 0
         """Times the window has moved."""
+        # The window's edge stays >= 3/4 radius from the robot, so a haze opaque from there (from
+        # the camera, 2 m behind the robot) hides it; it starts at 0.4 radius, but not before
+        # 1 m past the robot, which it never covers.
+        start = max(0.4 * self.radius, camera["distance"] + 1.0)
+        self.haze = (start, max(0.75 * self.radius, start + 1.0))
+        """The Recorder's haze, m from the camera."""
         self._show(self._window_at(xy))
 
     def render(self, qpos: np.ndarray, lookat: np.ndarray) -> np.ndarray:
@@ -236,7 +257,7 @@ class WindowRecorder:
         from gimwarp.scene import window_scene
 
         self.mjm = window_scene(self.grid, window)
-        self.recorder = Recorder(self.mjm, *self.size, **self.camera)
+        self.recorder = Recorder(self.mjm, *self.size, **self.camera, haze=self.haze)
         self.centre = window[2][:2]
 
     def close(self) -> None:

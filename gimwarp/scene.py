@@ -78,9 +78,26 @@ def build_scene(cfg: EnvConfig) -> Scene:
     )
 
 
+HAZE_RGB = (0.78, 0.83, 0.88)
+"""Colour of a window's haze and of its sky at the horizon."""
+
+
 def window_scene(grid: TerrainGrid, window: tuple) -> mujoco.MjModel:
     """The Go2 on a window of `grid` (terrains.mujoco_scene.hfield_window's result), for drawing
-    only: the same bodies, joints and visuals as build_scene's model (qpos carries over)."""
+    only: the same bodies, joints and visuals as build_scene's model (qpos carries over), under a
+    sky whose horizon has the haze's colour, so that past the window's edge lies sky, not the
+    renderer's black (the haze's distances are gimwarp.play.Recorder's)."""
     spec = mujoco.MjSpec.from_file(str(go2.GO2_XML))
     add_terrain(spec, grid, name=TERRAIN_GEOM, remove_geom="floor", arrays=window)
-    return spec.compile()
+    spec.add_texture(
+        name="window_sky",
+        type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+        builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
+        rgb1=[0.35, 0.5, 0.7],
+        rgb2=list(HAZE_RGB),
+        width=64,
+        height=64,
+    )
+    mjm = spec.compile()
+    mjm.vis.rgba.fog = (*HAZE_RGB, 1.0)
+    return mjm

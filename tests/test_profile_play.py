@@ -230,7 +230,9 @@ def test_the_terrain_window_follows_the_robot(backend):
     finally:
         rec.close()
     fresh, stale = (
-        play_mod.Recorder(window_scene(grid, hfield_window(grid, x, y, radius)), 64, 48, **camera)
+        play_mod.Recorder(
+            window_scene(grid, hfield_window(grid, x, y, radius)), 64, 48, **camera, haze=rec.haze
+        )
         for x, y in ((8, 6), (5, 5))
     )
     try:
@@ -241,3 +243,44 @@ def test_the_terrain_window_follows_the_robot(backend):
         stale.close()
     assert np.abs(moved - want).max() == 0.0
     assert np.abs(unmoved - want).mean() > 5.0  # the test can tell: the old window lies elsewhere
+
+
+def test_the_haze_hides_the_window_edge_and_not_the_robot(backend):
+    """Where the view lies farther than the haze's end (the ground past 3/4 of the window's radius,
+    the sky) WindowRecorder draws the haze's colour; nearer than its start (the robot) it draws the
+    pixels of a Recorder without the haze. Depths from MuJoCo's depth rendering of the same view."""
+    import mujoco
+
+    from gimwarp.scene import HAZE_RGB
+    from terrains.grid import GridConfig, build_grid
+
+    grid = build_grid(GridConfig(rows=2, cols=2, border=1.0, resolution=0.1,
+                                 proportions={"stairs_up": 0.5, "discrete": 0.5}))  # fmt: skip
+    camera = dict(distance=1.0, azimuth=90.0, elevation=-10.0)  # the top of the view passes the edge
+    base = np.array([5.0, 5.0, float(grid.height_at(np.array([5.0]), np.array([5.0]))[0]) + 0.33])
+    hazy = play_mod.WindowRecorder(grid, 4.0, base, 64, 48, **camera)
+    assert hazy.haze == (2.0, 3.0)  # 1 m past the robot; 3/4 of the radius
+    bare = play_mod.Recorder(hazy.mjm, 64, 48, **camera)
+    home = mujoco.MjData(hazy.mjm)
+    mujoco.mj_resetData(hazy.mjm, home)
+    q = home.qpos.copy()
+    q[:3] = base
+    try:
+        with_haze = hazy.render(q, base).astype(np.float32)
+        without = bare.render(q, base).astype(np.float32)
+        bare.renderer.enable_depth_rendering()
+        depth = bare.renderer.render()  # the scene bare.render just updated, m along the view axis
+    finally:
+        hazy.close()
+        bare.close()
+    # Pixels whose 3 x 3 neighbourhood lies wholly on one side: an edge pixel's colour blends the
+    # samples of both sides (the renderer's multisampling), its depth is one of them.
+    pad = np.pad(depth, 1, mode="edge")
+    shifted = [pad[i : i + depth.shape[0], j : j + depth.shape[1]] for i in range(3) for j in range(3)]
+    near, far = np.max(shifted, axis=0) < hazy.haze[0], np.min(shifted, axis=0) > hazy.haze[1]
+    assert near.sum() > 50 and far.sum() > 50  # the robot, and the ground and sky past the edge
+    np.testing.assert_array_less(np.abs(with_haze - without)[near], 1.5)
+    off_haze = np.abs(with_haze - 255.0 * np.asarray(HAZE_RGB)).max(axis=-1)
+    assert off_haze[far].max() <= 2.0, off_haze[far].max()
+    bare_off = np.abs(without - 255.0 * np.asarray(HAZE_RGB)).max(axis=-1)
+    assert bare_off[far].mean() > 10.0  # the test can tell: unhazed, that ground and sky differ
