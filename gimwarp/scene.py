@@ -86,7 +86,7 @@ def window_scene(grid: TerrainGrid, window: tuple) -> mujoco.MjModel:
     """The Go2 on a window of `grid` (terrains.mujoco_scene.hfield_window's result), for drawing
     only: the same bodies, joints and visuals as build_scene's model (qpos carries over), under a
     sky whose horizon has the haze's colour, so that past the window's edge lies sky, not the
-    renderer's black (the haze's distances are gimwarp.play.Recorder's)."""
+    renderer's black (the haze's distances are gimwarp.render.Recorder's)."""
     spec = mujoco.MjSpec.from_file(str(go2.GO2_XML))
     add_terrain(spec, grid, name=TERRAIN_GEOM, remove_geom="floor", arrays=window)
     spec.add_texture(

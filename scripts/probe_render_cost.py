@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from gimwarp import play
+from gimwarp import play, render
 from gimwarp.scene import window_scene
 from terrains.grid import GridConfig, build_grid
 from terrains.mujoco_scene import hfield_window
@@ -27,7 +27,7 @@ def main() -> None:
     parser.add_argument("--height", type=int, default=360)
     parser.add_argument("--frames", type=int, default=3)
     args = parser.parse_args()
-    print(f"OpenGL backend: {play.choose_gl_backend()}")
+    print(f"OpenGL backend: {render.choose_gl_backend()}")
     import mujoco
 
     grid = build_grid(GridConfig())
@@ -45,7 +45,7 @@ def main() -> None:
         qpos[:2] = x, y
         qpos[2] = float(grid.height_at(np.array([x]), np.array([y]))[0]) + 0.33
         t = time.perf_counter()
-        rec = play.Recorder(mjm, args.width, args.height, **camera)
+        rec = render.Recorder(mjm, args.width, args.height, **camera)
         setup = time.perf_counter() - t
         per_tile = []
         for shadow in (True, False):

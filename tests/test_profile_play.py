@@ -8,6 +8,7 @@ import pytest
 
 from gimwarp import play as play_mod
 from gimwarp import profile as profile_mod
+from gimwarp import render as render_mod
 from gimwarp.profile import STAGES, format_report, profile_env
 from tests.test_env import small_cfg
 from tests.tiny_training import tiny_checkpoint
@@ -82,7 +83,7 @@ def checkpoint(tmp_path_factory):
 def backend():
     # The project's CPU image has Mesa's software EGL; a machine without any OpenGL backend fails
     # here with the message naming what to install (a skipped rendering test would prove nothing).
-    return play_mod.choose_gl_backend()
+    return render_mod.choose_gl_backend()
 
 
 def test_play_writes_a_video_a_plot_and_a_usd(tmp_path, checkpoint, device, backend):
@@ -105,7 +106,7 @@ def test_play_writes_a_video_a_plot_and_a_usd(tmp_path, checkpoint, device, back
         device=device,
     )
     out = play_mod.play(cfg)
-    assert out["backend"] == backend in (*play_mod.BACKENDS, os.environ.get("MUJOCO_GL"))
+    assert out["backend"] == backend in (*render_mod.BACKENDS, os.environ.get("MUJOCO_GL"))
     with Image.open(cfg.video) as gif:
         assert gif.n_frames == 1 + steps // every  # the initial state, then every `every` steps
         assert gif.size == (2 * 64, 48)  # two tiles side by side
@@ -131,16 +132,16 @@ def test_mp4_is_written_and_reads_back(tmp_path):
 
     frames = [np.full((48, 64, 3), 40 * k, dtype=np.uint8) for k in range(5)]
     path = str(tmp_path / "v.mp4")
-    play_mod.write_video(path, frames, fps=25.0)
+    render_mod.write_video(path, frames, fps=25.0)
     read = imageio.mimread(path)
     assert len(read) == 5 and read[0].shape[:2] == (48, 64)
 
 
 def test_a_missing_gl_backend_fails_clearly(monkeypatch):
-    monkeypatch.setattr(play_mod, "_chosen_backend", None)
+    monkeypatch.setattr(render_mod, "_chosen_backend", None)
     monkeypatch.setenv("MUJOCO_GL", "no-such-backend")
     with pytest.raises(RuntimeError, match=r"No OpenGL backend.*libosmesa6"):
-        play_mod.choose_gl_backend()
+        render_mod.choose_gl_backend()
 
 
 def test_bad_play_flags_fail_before_any_work(tmp_path):
@@ -183,7 +184,7 @@ def test_the_robot_is_drawn_close_up_in_a_large_scene(backend):
     spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[1, 1, 1], pos=[300, 0, 0])
     mjm = spec.compile()
     assert mjm.stat.extent > 100
-    recorder = play_mod.Recorder(mjm, 64, 48, distance=0.8, azimuth=90.0, elevation=-20.0)
+    recorder = render_mod.Recorder(mjm, 64, 48, distance=0.8, azimuth=90.0, elevation=-20.0)
     try:
         home = mujoco.MjData(mjm)
         mujoco.mj_resetData(mjm, home)
@@ -211,7 +212,7 @@ def test_the_terrain_window_follows_the_robot(backend):
                                  proportions={"stairs_up": 0.5, "discrete": 0.5}))  # fmt: skip
     radius, camera = 2.0, dict(distance=1.5, azimuth=90.0, elevation=-30.0)
     start, near, far = np.array([5.0, 5.0, 0.4]), np.array([5.4, 5.3, 0.4]), np.array([8.0, 6.0, 0.4])
-    rec = play_mod.WindowRecorder(grid, radius, start, 64, 48, **camera)
+    rec = render_mod.WindowRecorder(grid, radius, start, 64, 48, **camera)
     home = mujoco.MjData(rec.mjm)
     mujoco.mj_resetData(rec.mjm, home)
 
@@ -230,7 +231,7 @@ def test_the_terrain_window_follows_the_robot(backend):
     finally:
         rec.close()
     fresh, stale = (
-        play_mod.Recorder(
+        render_mod.Recorder(
             window_scene(grid, hfield_window(grid, x, y, radius)), 64, 48, **camera, haze=rec.haze
         )
         for x, y in ((8, 6), (5, 5))
@@ -258,9 +259,9 @@ def test_the_haze_hides_the_window_edge_and_not_the_robot(backend):
                                  proportions={"stairs_up": 0.5, "discrete": 0.5}))  # fmt: skip
     camera = dict(distance=1.0, azimuth=90.0, elevation=-10.0)  # the top of the view passes the edge
     base = np.array([5.0, 5.0, float(grid.height_at(np.array([5.0]), np.array([5.0]))[0]) + 0.33])
-    hazy = play_mod.WindowRecorder(grid, 4.0, base, 64, 48, **camera)
+    hazy = render_mod.WindowRecorder(grid, 4.0, base, 64, 48, **camera)
     assert hazy.haze == (2.0, 3.0)  # 1 m past the robot; 3/4 of the radius
-    bare = play_mod.Recorder(hazy.mjm, 64, 48, **camera)
+    bare = render_mod.Recorder(hazy.mjm, 64, 48, **camera)
     home = mujoco.MjData(hazy.mjm)
     mujoco.mj_resetData(hazy.mjm, home)
     q = home.qpos.copy()
