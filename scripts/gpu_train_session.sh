@@ -8,7 +8,7 @@
 # into OUT_DIR/checks/; training then replays PPO's minibatch step as a CUDA graph with TF32 matmuls
 # only if that test passed (OUT_DIR/checks/graph.txt says which). CHECKS=0 goes straight to training
 # with the graph on if logs/graph_ok exists from an earlier call (the warm machine's disk).
-# ONLY=NAME,NAME runs those checks alone (gpu_tests, bench, bench_learning, bench_guard).
+# ONLY=NAME,NAME runs those checks alone (gpu_tests, bench, bench_learning, render, bench_guard).
 # Training: scripts/train_chunk.sh into OUT_DIR/train (RUN_SUFFIX as exported by the caller).
 set -u
 out=$1 variant=$2 terrain=$3 resume=${4:-} budget=${5:-585} checks=${6:-1}
@@ -36,6 +36,12 @@ if [ "$checks" = 1 ]; then
   graph=(); [ -f "$marker" ] && graph=(--cuda-graph --tf32)
   TAIL=8 check bench_learning 170 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 \
     --variants gimloco himloco himloco_tcn ppo "${graph[@]}" --json-out "$out/checks/bench_learning.json"
+  # gimwarp.play on the GPU machine: its image has no OpenGL library; glvnd's EGL front end travels
+  # in .gl (scripts/fetch_gl_debs.sh; the call carries ".gl" beside ".devstage/b"), the NVIDIA
+  # driver's vendor file is named where it lies. Prints the backend and a tile's cost, 12 m and all.
+  check render 90 bash -c 'for f in .gl/*.deb; do dpkg -x "$f" /; done; ldconfig
+    v=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json; [ -f $v ] && export __EGL_VENDOR_LIBRARY_FILENAMES=$v
+    MUJOCO_GL=egl python scripts/probe_render_cost.py --radii 12 0 --frames 2'
   check bench_guard 90 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 100 --no-startup \
     --no-project-hfield-collision --json-out "$out/checks/bench_guard.json"
 fi
