@@ -203,9 +203,10 @@ def play(cfg: PlayConfig) -> dict:
 
     def draw(qpos: np.ndarray, t: int) -> None:
         cmd, lin, ang = env.command.numpy(), env.base_lin_vel.numpy(), env.base_ang_vel.numpy()
+        base = env.base_pos.numpy()
         images = []
         for k in range(n_show):
-            img = recorders[k].render(qpos[k], env.base_pos.numpy()[k])
+            img = recorders[k].render(qpos[k], base[k])
             c, v, w = cmd[k], lin[k], ang[k]
             images.append(
                 caption(
@@ -240,11 +241,12 @@ def play(cfg: PlayConfig) -> dict:
             if done_np[cfg.plot_env]:
                 resets.append((t + 1) * env.dt)
                 measured[t] = np.nan  # the state after a reset is the new episode's
-            if poses is not None or (recorders is not None and (t + 1) % cfg.render_every == 0):
+            draw_now = recorders is not None and (t + 1) % cfg.render_every == 0
+            if poses is not None or draw_now:
                 qpos = env.d.qpos.numpy()
                 if poses is not None:
                     record_poses(t + 1, qpos)
-                if recorders is not None and (t + 1) % cfg.render_every == 0:
+                if draw_now:
                     draw(qpos, t + 1)
     out: dict = {"backend": backend, "frames": frames, "base_body": base_body}
     if recorders is not None:
