@@ -221,8 +221,8 @@ class DomainRandConfig:
     """Per-env offset of the base centre of mass, per axis, m (start-up)."""
     kp_factor: tuple[float, float] = (0.9, 1.1)
     """Per-env, per-joint factor on Kp (resampled at each reset). RECIPE gives only the range;
-    HIMloco draws one factor per env at start-up. Per joint and per reset is the wider spread: a
-    real Go2's twelve motors and their gains do not drift together."""
+    HIMloco draws one factor per env, at each reset too. Per joint is the wider spread: a real
+    Go2's twelve motors and their gains do not drift together."""
     kd_factor: tuple[float, float] = (0.9, 1.1)
     """Per-env, per-joint factor on Kd (reset)."""
     motor_strength: tuple[float, float] = (0.9, 1.1)
@@ -237,7 +237,11 @@ class DomainRandConfig:
     """Pushes set the base xy velocity to U(-max, max) m/s per axis."""
     force_max: float = 30.0
     """Continuous disturbance force on the base, U(-max, max) N per axis of the base frame (held in
-    that frame, like HIMloco's LOCAL_SPACE force, and observed by the critic there); 0 disables it."""
+    that frame, like HIMloco's LOCAL_SPACE force, and observed by the critic there); 0 disables it.
+    It acts on every substep until the next resample: the paper's "continuous forces of +/-30 N".
+    HIMloco sets its force with Isaac Gym's apply_rigid_body_force_tensors on the resample step
+    only; whether Isaac Gym holds it past that simulate call decides how much of it HIMloco's
+    robots felt, and its code does not say, so the paper's words are followed."""
     force_interval_steps: int = 8
     """Policy steps between resamples of the disturbance force."""
 

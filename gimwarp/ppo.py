@@ -9,7 +9,11 @@ Two changes to rsl-rl's PPO, both by extension (no fork):
   transition carries what its estimator regresses onto.
 - The estimator. When the actor has one (gimwarp.models.GIMActor), it is trained once per PPO
   minibatch with its own Adam at the current PPO learning rate (velocity MSE + swapped prediction),
-  gradient-norm clip 10; its losses and the velocity-estimation error are logged.
+  gradient-norm clip 10; its losses and the velocity-estimation error are logged. Its step comes
+  before the minibatch's PPO forward, so the ratio and KL that PPO clips and adapts on see the
+  policy as it now is (the estimator's v_hat and z feed the actor). HIMloco steps its estimator
+  between the KL and the surrogate, after the actor's forward: there a minibatch's ratio misses
+  the estimator step it just took.
 - No host reads inside the update. rsl-rl's PPO.update reads the device four times per minibatch
   (the adaptive-KL comparison, three loss `.item()`s): 80 waits per iteration, each draining the
   GPU queue, so the CPU's launch time and the GPU's work add up. Here the learning rate is a
@@ -36,7 +40,7 @@ from rsl_rl.algorithms import PPO
 from rsl_rl.utils.utils import reduce_gradients_in_buckets
 from tensordict import TensorDict
 
-ESTIMATOR_LOGS = ("estimator_velocity", "estimator_swap", "velocity_error_mps")
+ESTIMATOR_LOGS = ("estimator_velocity", "estimator_swap", "velocity_rmse_per_axis_mps")
 """What GIMPPO._update_estimator returns per minibatch; update() logs their means."""
 WARMUP_MINIBATCHES = 3
 """Eager minibatches before the CUDA graph of the minibatch step is captured."""
@@ -323,11 +327,12 @@ class GIMPPO(PPO):
         self.estimator_optimizer.zero_grad(set_to_none=True)
         self.estimator.normalize_prototypes()
         velocity = losses["velocity"].detach()
-        # targets are lin_vel * 2, so the RMS error in m/s is sqrt(mse) / 2
+        # targets are lin_vel * 2, so sqrt(mse) / 2 is the RMS error of one velocity component in
+        # m/s (MSE averages the 3 axes): the error of the velocity vector is sqrt(3) times that
         return {
             "estimator_velocity": velocity,
             "estimator_swap": losses["swap"].detach(),
-            "velocity_error_mps": velocity.sqrt() / 2.0,
+            "velocity_rmse_per_axis_mps": velocity.sqrt() / 2.0,
         }
 
     def save(self) -> dict:

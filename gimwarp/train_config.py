@@ -59,7 +59,9 @@ class PPOConfig:
     num_mini_batches: int = 4
     """Minibatches per epoch."""
     max_grad_norm: float = 1.0
-    """Gradient-norm clip of actor and critic."""
+    """Gradient-norm clip, of actor and critic each (rsl-rl 5 clips the two parameter sets apart;
+    legged_gym's and HIMloco's one actor-critic module is clipped once, jointly): rsl-rl's as it
+    ships, since the two networks share no parameter and have their own losses."""
     cuda_graph: bool = False
     """Replay each PPO minibatch step (estimator + PPO, forward, backward, Adam) as one CUDA graph
     on a single GPU (gimwarp.ppo); off until its GPU timing is measured. No effect on the CPU."""
@@ -119,7 +121,10 @@ class TrainConfig:
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     """Estimator (unused by the "ppo" variant)."""
     num_steps_per_env: int = 24
-    """Rollout length per env and iteration (rsl-rl / legged_gym's 24; HIMloco uses 100)."""
+    """Rollout length per env and iteration (rsl-rl / legged_gym's 24; HIMloco uses 100). 24: at
+    4096 envs 98 K samples and 4 minibatches of 24.6 K per iteration, a policy update 4 x as often
+    per sample as with 100 for the same learning cost per sample; RECIPE's wall-clock comparison of
+    the two is owed on the GPU (NOTES.md "Still owed on a GPU")."""
     max_iterations: int = 2000
     """Learning iterations (the paper: 2000)."""
     save_interval: int = 50

@@ -327,3 +327,45 @@ def test_train_chunk_resumes_from_the_newest_checkpoint(tmp_path):
     args = (tmp_path / "args.txt").read_text().split()
     assert args[args.index("--resume") + 1] == "logs/gimloco/gimloco_grid_s1_r2/model_75.pt"
     assert args[args.index("--run-name") + 1] == "gimloco_grid_s1_r2"
+
+
+def _stored_targets(tmp_path, name: str, steps: int, *overrides: str):
+    """A rollout of train.py's runner as rsl-rl's learn loop runs it (act, env.step,
+    process_env_step), noise and random episode starts off: (the estimator targets its storage
+    holds, the observations env.step returned, the dones), one entry per step."""
+    quiet = ("env.observations.add_noise=false", "env.init.random_episode_start=false", *overrides)
+    args = _args(tmp_path, num_envs=4, num_steps_per_env=steps, run_name=name, overrides=quiet)
+    runner, _, _ = train.setup(args)
+    env, alg = runner.env, runner.alg
+    torch.manual_seed(0)
+    alg.train_mode()
+    obs, seen, dones = env.get_observations(), [], []
+    with torch.inference_mode():
+        for _ in range(steps):
+            obs, rewards, done, extras = env.step(alg.act(obs))
+            seen.append(obs.clone())
+            dones.append(done.clone())
+            alg.process_env_step(obs, rewards, done, extras)
+    return alg.storage.observations["estimator_target"].clone(), seen, dones
+
+
+def test_the_estimator_learns_each_step_from_the_next_state_reset_or_not(tmp_path):
+    """The transition of step t stores the noiseless state that follows its action: o_{t+1}[3:45]
+    and the base velocity x 2. At a reset env.step returns the new episode's observation, and the
+    target stays the state the action led to (the pre-reset one), checked against the same run
+    without the reset (a 20 s episode), which is the same run up to that step."""
+    steps = 5
+    targets, seen, dones = _stored_targets(tmp_path, "long", steps)
+    assert not any(d.any() for d in dones)
+    for t in range(steps):  # policy: command (3) first; critic: the 45, then base velocity x 2
+        expected = torch.cat([seen[t]["policy"][:, 3:45], seen[t]["critic"][:, 45:48]], dim=1)
+        torch.testing.assert_close(targets[t], expected, rtol=0, atol=0)
+    # 3 policy steps of 0.02 s: every env times out at the third step and starts afresh
+    short, seen_short, dones_short = _stored_targets(tmp_path, "short", steps, "env.episode_length_s=0.06")
+    assert [bool(d.all()) for d in dones_short] == [False, False, True, False, False]
+    assert torch.equal(short[:3], targets[:3])  # up to the time-out, the long run's targets
+    after_reset = torch.cat([seen_short[2]["policy"][:, 3:45], seen_short[2]["critic"][:, 45:48]], 1)
+    assert not torch.allclose(short[2], after_reset, atol=1e-3)  # not the new episode's start
+    for t in (3, 4):  # and from the new episode on, its own next states again
+        expected = torch.cat([seen_short[t]["policy"][:, 3:45], seen_short[t]["critic"][:, 45:48]], dim=1)
+        torch.testing.assert_close(short[t], expected, rtol=0, atol=0)
