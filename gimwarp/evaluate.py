@@ -11,17 +11,22 @@ Protocol (docs/EVAL.md, paper Table I), and the choices the paper leaves open:
   types: slopes = slope_up / slope_down, rough slopes = rough_slope, stairs = stairs_up /
   stairs_down, discrete = discrete obstacles. The grid's row difficulty is always i / rows (0 for
   one row), so the tile parameters are pinned instead: every "easy" and "hard" parameter of the type
-  is set to its training value at `difficulty` (`types_at_difficulty`). Tile size, border,
-  resolution and grid seed are the checkpoint's training ones.
+  is set to its training value at `difficulty` (`types_at_difficulty`). Tile size, border and
+  resolution are the checkpoint's training ones; the random parts of the tiles (discrete blocks,
+  rough-slope noise) are drawn from the training grid's seed plus this tool's env seed, so every
+  checkpoint sees the same tiles (recorded as `grid_seeds`).
 - The env runs in eval_mode: no terrain or command curriculum, no randomised episode starts, heading
   mode off, commands resampled every 25 policy steps (0.5 s) uniformly from the range (vx and vy
   from [-a, a] each, wz from [-b, b]; the training rule that zeroes |cmd_xy| <= 0.2 is off). The
   episode limit is raised above `steps`, so no trial times out.
-- Start from standstill: default joint pose (no joint-angle scaling), zero initial velocities, at
-  the tile centre (plus the training xy jitter and random yaw), as in training. The robots thus
-  begin on the tile's flat centre platform (3 m) and reach the terrain by walking; `off_platform`
-  in the output is the share of counted steps taken off the platform, on the evaluated terrain
-  (about 0 for the angular range, whose xy command is 0).
+- Start from standstill: default joint pose (no joint-angle scaling), zero initial velocities and
+  a random yaw, at a uniform point of the square of half-width `spawn_range` around the tile's
+  centre. By default that square is the tile less 0.5 m at each edge (7 x 7 m of an 8 m tile), so
+  the trials start on the evaluated terrain itself: with training's spawn (`spawn_range` 1.0, on
+  the tile's flat 3 m centre platform) a perfect tracker of these commands would spend about 40 %
+  (linear [-2, 2]) to 100 % (angular, xy command 0) of its steps on that platform, measuring flat
+  ground. The spawn raises the base until every foot clears the terrain under it (as at training
+  resets). `off_platform` in the output is the share of counted steps taken off the platform.
 - Disturbances OFF (no velocity pushes, no disturbance force): the table measures tracking of the
   commands, and a push would be an error the policy did not cause. The robot's randomisation
   (friction, payload, COM, Kp/Kd, motor strength, action delay) and the observation noise stay as in
@@ -34,7 +39,9 @@ Protocol (docs/EVAL.md, paper Table I), and the choices the paper leaves open:
   (trials that terminated) is reported beside it.
 - Every checkpoint sees the same robots and, up to falls, the same command sequence: the env seed is
   this tool's --seed (plus the repeat index), not the checkpoint's training seed.
-- Trials: num_envs per repeat, repeats until `trials` (the last repeat's extra envs are dropped).
+- Trials: num_envs per repeat, repeats until `trials`; of the last repeat, envs evenly spread over
+  its columns are kept (envs fill the columns in blocks, so its first envs would all be on the
+  first columns' tile types).
 
 Errors are measured on the base-frame velocities after each policy step against the command the
 policy observed (and acted on) for that step: |v_xy - cmd_xy|^2 and (w_z - cmd_wz)^2.
@@ -220,9 +227,13 @@ def eval_env_config(
     seed: int,
     cols: int,
     grid: GridConfig | None = None,
+    spawn_range: float | None = None,
 ) -> EnvConfig:
-    """The checkpoint's env config turned into Table I's evaluation env (module docstring)."""
+    """The checkpoint's env config turned into Table I's evaluation env (module docstring);
+    spawn_range None: the tile less 0.5 m at each edge (`default_spawn_range`)."""
     grid_cfg = eval_grid(grid or train_env.terrain.grid, terrain, difficulty, cols)
+    if spawn_range is None:
+        spawn_range = default_spawn_range(grid_cfg)
     dt = train_env.sim.decimation * mjcf_facts()[0]  # go2.xml's physics timestep
     lin, ang = command_range.lin, command_range.ang
     return replace(
@@ -246,10 +257,22 @@ def eval_env_config(
             "domain_rand.push_interval_s": 0.0,
             "domain_rand.force_max": 0.0,
             "init.joint_pos_scale": (1.0, 1.0),
+            "init.xy_range": spawn_range,
             "init.vel_range": 0.0,
             "init.random_episode_start": False,
         },
     )
+
+
+def default_spawn_range(grid: GridConfig) -> float:
+    """Half-width of the spawn square that covers a tile less 0.5 m at each edge, m."""
+    return 0.5 * min(grid.tile_size) - 0.5
+
+
+def kept_trials(num_envs: int, keep: int) -> torch.Tensor:
+    """Indices of `keep` of `num_envs` envs, evenly spread: envs fill the grid's columns in
+    consecutive blocks, so these keep the columns' shares of the tile types."""
+    return torch.arange(keep) * num_envs // keep
 
 
 def platform_half_width(types: TypesConfig, terrain: str) -> float:
@@ -333,6 +356,7 @@ def evaluate(
     ranges: tuple[str, ...] = tuple(RANGES),
     cols: int = 4,
     grid: GridConfig | None = None,
+    spawn_range: float | None = None,
     verbose: bool = True,
 ) -> dict:
     """Table I for each checkpoint: {"settings": ..., "results": [one dict per cell]}."""
@@ -354,6 +378,14 @@ def evaluate(
     commit = git_commit()  # of the code that runs, not of the tree when the tables are written
     loaded = [(*load_policy(p), None) for p in checkpoints]
     variants = [cfg.variant for _, cfg, _ in loaded]
+    grids = [grid or cfg.env.terrain.grid for _, cfg, _ in loaded]
+    tile_half = min(0.5 * min(g.tile_size) for g in grids)
+    if spawn_range is not None and not 0.0 <= spawn_range <= tile_half:
+        raise ValueError(
+            f"spawn_range {spawn_range!r} is invalid: allowed [0, {tile_half:g}] m (half a tile)"
+        )
+    spawn_ranges = sorted({spawn_range if spawn_range is not None else default_spawn_range(g) for g in grids})
+    grid_seeds = sorted({g.seed + seed + rep for g in grids for rep in range(repeats)})
     labels = _labels(list(checkpoints), variants)
     results, terrain_record = [], {}
     t_start = time.perf_counter()
@@ -373,6 +405,7 @@ def evaluate(
                         seed=seed + rep,
                         cols=cols,
                         grid=grid,
+                        spawn_range=spawn_range,
                     )
                     terrain_record[terrain] = {
                         "types": dict(TERRAINS[terrain]),
@@ -386,8 +419,10 @@ def evaluate(
                     del env
                     if bool(log["time_out"].any()):
                         raise RuntimeError("a trial timed out: the episode limit should exceed --steps")
-                    keep = min(num_envs, trials - rep * num_envs)
-                    logs.append({k: v[:, :keep] for k, v in log.items()})
+                    idx = kept_trials(num_envs, min(num_envs, trials - rep * num_envs)).to(
+                        log["terminated"].device
+                    )
+                    logs.append({k: v[:, idx] for k, v in log.items()})
                 cat = {k: torch.cat([lg[k] for lg in logs], dim=1) for k in logs[0]}
                 alive = alive_mask(cat["terminated"])
                 m = tracking_mse(cat["lin_vel_xy"], cat["ang_vel_z"], cat["command"], alive)
@@ -423,6 +458,8 @@ def evaluate(
         "command_interval": 25,
         "difficulty": difficulty,
         "seed": seed,
+        "grid_seeds": grid_seeds,
+        "spawn_range": spawn_ranges[0] if len(spawn_ranges) == 1 else spawn_ranges,
         "cols": cols,
         "terrains": terrain_record,
         "ranges": {k: dataclasses.asdict(RANGES[k]) for k in ranges},
@@ -484,6 +521,7 @@ def format_table(report: dict) -> str:
     )
     footer = (
         f"card {s['card']}, num_envs {s['num_envs']}, seed {s['seed']}, commit {s['commit']}\n"
+        f"spawn: within +/-{s.get('spawn_range', 1.0)} m of the tile centre, from standstill\n"
         f"terrains: {terrain_text}\n"
         f"checkpoints: " + "; ".join(f"{lab} = {p}" for lab, p in zip(labels, s["checkpoints"], strict=True))
     )
@@ -538,6 +576,10 @@ class EvaluateArgs:
     """Command ranges: any of linear, angular, combined_1_1, combined_2_2."""
     cols: int = 4
     """Grid columns of each evaluation terrain (envs are spread over them in blocks)."""
+    spawn_range: float | None = None
+    """Robots start at a uniform point of the square of this half-width (m) around their tile's
+    centre; None: the tile less 0.5 m at each edge (on the evaluated terrain); 1.0: the training
+    spawn, on the tile's flat centre platform."""
     out_dir: str = "results/table1"
     """Folder of table1.json, table1.csv and table1.txt."""
 
@@ -554,6 +596,7 @@ def main(args: EvaluateArgs) -> dict:
         terrains=tuple(args.terrains),
         ranges=tuple(args.ranges),
         cols=args.cols,
+        spawn_range=args.spawn_range,
     )
     paths = write_report(report, args.out_dir)
     print(format_table(report))

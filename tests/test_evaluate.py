@@ -12,6 +12,7 @@ import torch
 
 from gimwarp import evaluate as ev
 from gimwarp.config_io import to_dict
+from gimwarp.env import Go2Env
 from gimwarp.export import build_actor
 from gimwarp.train_config import TrainConfig, apply_variant
 from terrains import generators as gen
@@ -169,6 +170,49 @@ def test_trials_beyond_num_envs_repeat_the_rollout(tmp_path):
     assert cell["trials"] == 5  # two rollouts of 3 envs, the last one cut to 2
     assert report["settings"]["repeats"] == 2
     assert cell["lin_mse"] > 0.0 and math.isfinite(cell["ang_mse"])
+
+
+@pytest.mark.parametrize("num_envs, keep, cols", [(8, 3, 4), (3000, 1096, 4), (6, 2, 2), (5, 5, 2)])
+def test_kept_trials_keep_the_columns_shares(num_envs, keep, cols):
+    """Envs fill the columns in consecutive blocks (env_setup's rule); the kept envs of a cut
+    repeat are distinct and split over the columns as evenly as whole envs allow."""
+    idx = ev.kept_trials(num_envs, keep).numpy()
+    assert len(set(idx)) == keep and idx.min() >= 0 and idx.max() < num_envs
+    column = np.minimum(np.floor(np.arange(num_envs) / (num_envs / cols)), cols - 1).astype(int)
+    counts = np.bincount(column[idx], minlength=cols)
+    assert counts.max() - counts.min() <= 1, counts
+
+
+def test_robots_start_on_the_evaluated_terrain_unless_told_otherwise():
+    """The default spawn square covers the tile less 0.5 m at each edge, past the 3 m platform;
+    spawn_range 1.0 is training's spawn, on the platform."""
+    grid = GridConfig(tile_size=(8.0, 8.0), border=1.0, resolution=0.1)
+    train_env = apply_variant(TrainConfig(variant="ppo")).env
+    assert ev.default_spawn_range(grid) == pytest.approx(3.5)
+    for spawn, low, high in ((None, 1.5, 3.5), (1.0, 0.5, 1.0)):
+        cfg = ev.eval_env_config(
+            train_env,
+            "stairs",
+            ev.RANGES["linear"],
+            num_envs=64,
+            steps=10,
+            difficulty=0.5,
+            seed=1,
+            cols=2,
+            grid=grid,
+            spawn_range=spawn,
+        )
+        assert cfg.init.xy_range == pytest.approx(high)
+        env = Go2Env(cfg, device="cpu")
+        offset = np.abs(env.base_pos.numpy()[:, :2] - env.env_origin.numpy()[:, :2]).max(axis=1)
+        assert offset.max() <= high + 1e-5
+        assert offset.max() > low  # 64 draws: some robot starts past the platform (or near 1 m)
+
+
+def test_spawn_range_beyond_half_a_tile_is_refused(tmp_path):
+    path = _checkpoint(tmp_path, "ppo")
+    with pytest.raises(ValueError, match="spawn_range"):
+        ev.evaluate([path], spawn_range=4.5, verbose=False)
 
 
 def test_cli_arguments_parse():
