@@ -11,9 +11,11 @@ NLTS "Metrics/NLTS", NATS "Metrics/NATS", mean terrain level "Curriculum/terrain
 max velocity command "Curriculum/max_command_x" (MVC); timings "Perf/collection_time" and
 "Perf/learning_time" (seconds per iteration).
 
-- Table II / III: per run, the mean of each metric over the last `last_fraction` of its logged
+- Table II / III: per run, the mean of each metric over the last `last_fraction` of its
   iterations (paper: iterations 1800-2000 of 2000); per variant, the mean and the sample standard
-  deviation (ddof 1; NaN for a single seed) of those values over its runs (seeds).
+  deviation (ddof 1; NaN for a single seed) of those values over its runs (seeds). The paper says
+  only "averaging data from the final stage ... across five random seeds": this std is the spread
+  of the seeds' final means, not the time-average of Fig. 4's per-iteration band.
 - Table IV: per run, the mean learning and collection time per iteration, skipping the first
   iteration (it includes compilation / graph capture); per variant, the mean over its runs.
 - Time to a target (issue "Train on the GPU": NLTS >= 0.8 on flat ground, mean terrain level >= 5
@@ -147,12 +149,15 @@ def up_to(run: Run, last_iteration: int) -> Run:
 # Reductions (pure)
 
 
-def final_value(values: np.ndarray, last_fraction: float) -> float:
-    """Mean of the last `last_fraction` of the values (at least one), NaN if there are none."""
+def final_value(steps: np.ndarray, values: np.ndarray, last_fraction: float) -> float:
+    """Mean of the values logged in the last `last_fraction` of the iterations (0.1 of 2000:
+    iterations 1800-1999), at least the last value; NaN if there are none. The window is one of
+    iterations, not of logged values, so values dropped as non-finite do not move it earlier."""
     if len(values) == 0:
         return float("nan")
-    k = max(1, round(last_fraction * len(values)))
-    return float(np.mean(values[-k:]))
+    last = int(steps[-1])
+    first = last + 1 - max(1, round(last_fraction * (last + 1)))
+    return float(np.mean(values[steps >= first]))
 
 
 def mean_std(values: list[float]) -> tuple[float, float]:
@@ -204,7 +209,7 @@ def summarise(runs: list[Run], last_fraction: float = 0.1, targets: dict[str, fl
         steps = [len(s) for s, _ in r.scalars.values()]
         row["iterations"] = max(steps) if steps else 0
         for name, tag in METRICS.items():
-            row[name] = final_value(r.scalars[tag][1], last_fraction) if tag in r.scalars else float("nan")
+            row[name] = final_value(*r.scalars[tag], last_fraction) if tag in r.scalars else float("nan")
         for name, tag in TIMES.items():
             row[name] = per_iteration_time(r.scalars[tag][1]) if tag in r.scalars else float("nan")
         row["iteration_time"] = row["learning_time"] + row["collection_time"]

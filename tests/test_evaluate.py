@@ -361,8 +361,12 @@ def test_time_to_target_sums_training_time(synthetic_runs):
 def test_tables_reductions():
     from gimwarp import tables
 
-    assert tables.final_value(np.arange(20.0), 0.1) == pytest.approx(18.5)
-    assert tables.final_value(np.arange(5.0), 0.1) == pytest.approx(4.0)  # at least one value
+    steps = np.arange(20)
+    assert tables.final_value(steps, np.arange(20.0), 0.1) == pytest.approx(18.5)  # iterations 18, 19
+    assert tables.final_value(steps[:5], np.arange(5.0), 0.1) == pytest.approx(4.0)  # at least one value
+    # iteration 18's value was dropped (non-finite): the window stays iterations 18-19
+    kept = steps != 18
+    assert tables.final_value(steps[kept], np.arange(20.0)[kept], 0.1) == pytest.approx(19.0)
     assert math.isnan(tables.mean_std([1.0])[1])
     assert tables.per_iteration_time(np.array([10.0, 1.0, 3.0])) == pytest.approx(2.0)
     with pytest.raises(ValueError, match="--runs"):
