@@ -67,6 +67,10 @@ class TerrainConfig:
     """Move envs up/down the difficulty rows on reset (legged_gym's rule)."""
     max_init_level: int = 5
     """Start levels drawn from U{0..max_init_level} (clipped to the number of rows)."""
+    fixed_level: int | None = None
+    """Start every env on this row instead (None: drawn as above with the curriculum, over all
+    rows without it). Table I's evaluation puts every robot on the middle one of three rows of
+    the same tiles, so that a robot walking off its tile reaches the same terrain, not the border."""
     friction: float = 1.0
     """Terrain geom friction; foot geoms have priority, so their randomised friction is used."""
 
@@ -401,6 +405,10 @@ def validate(cfg: EnvConfig) -> None:
     validate_grid(cfg.terrain.grid)
     if cfg.terrain.max_init_level < 0:
         raise _fail("terrain.max_init_level", cfg.terrain.max_init_level, "an integer >= 0")
+    rows = cfg.terrain.grid.rows if cfg.terrain.kind == "grid" else 1
+    level = cfg.terrain.fixed_level
+    if level is not None and not (type(level) is int and 0 <= level < rows):
+        raise _fail("terrain.fixed_level", level, f"None or a row in [0, {rows - 1}]")
     _check_number(
         "terrain.friction", cfg.terrain.friction, "a positive finite friction coefficient", 0.0, open_low=True
     )

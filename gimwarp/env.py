@@ -120,7 +120,10 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
                 top = min(cfg.terrain.max_init_level, rows - 1)
             else:
                 top = rows - 1
-            curriculum.initial_terrain_levels(cfg.seed, top, self.terrain_level)
+            if cfg.terrain.fixed_level is not None:
+                self.terrain_level.fill_(cfg.terrain.fixed_level)
+            else:
+                curriculum.initial_terrain_levels(cfg.seed, top, self.terrain_level)
         self._start_all_episodes()
 
     def _start_all_episodes(self):

@@ -6,11 +6,13 @@
 
 Protocol (docs/EVAL.md, paper Table I), and the choices the paper leaves open:
 
-- One env per (checkpoint, evaluation terrain, command range, repeat). The terrain is a grid of ONE
-  row at the fixed `difficulty` (recorded in the output) whose columns hold only that terrain's tile
-  types: slopes = slope_up / slope_down, rough slopes = rough_slope, stairs = stairs_up /
-  stairs_down, discrete = discrete obstacles. The grid's row difficulty is always i / rows (0 for
-  one row), so the tile parameters are pinned instead: every "easy" and "hard" parameter of the type
+- One env per (checkpoint, evaluation terrain, command range, repeat). The terrain is a grid of
+  three rows at the fixed `difficulty` (recorded in the output), every robot on the middle row (so
+  that one walking off its tile meets the same terrain, not the flat border: with one row, 10-13 %
+  of the counted steps of the [-2, 2] ranges were on the border), whose columns hold only that
+  terrain's tile types: slopes = slope_up / slope_down, rough slopes = rough_slope, stairs = stairs_up /
+  stairs_down, discrete = discrete obstacles. The grid's row difficulty is i / rows, so the tile
+  parameters are pinned instead: every "easy" and "hard" parameter of the type
   is set to its training value at `difficulty` (`types_at_difficulty`). Tile size, border and
   resolution are the checkpoint's training ones; the random parts of the tiles (discrete blocks,
   rough-slope noise) are drawn from the training grid's seed plus this tool's env seed, so every
@@ -26,7 +28,9 @@ Protocol (docs/EVAL.md, paper Table I), and the choices the paper leaves open:
   the tile's flat 3 m centre platform) a perfect tracker of these commands would spend about 40 %
   (linear [-2, 2]) to 100 % (angular, xy command 0) of its steps on that platform, measuring flat
   ground. The spawn raises the base until every foot clears the terrain under it (as at training
-  resets). `off_platform` in the output is the share of counted steps taken off the platform.
+  resets). `off_platform` in the output is the share of counted steps taken off the platform,
+  `off_grid` the share taken past the tiles, on the flat border (about 3 % for the [-2, 2] ranges,
+  from the outer columns; 10-13 % with one row of tiles).
 - Disturbances OFF (no velocity pushes, no disturbance force): the table measures tracking of the
   commands, and a push would be an error the policy did not cause. The robot's randomisation
   (friction, payload, COM, Kp/Kd, motor strength, action delay) and the observation noise stay as in
@@ -124,11 +128,16 @@ def terrain_parameters(types: TypesConfig, terrain: str) -> dict[str, float]:
     return {}
 
 
+EVAL_ROWS = 3
+"""Rows of an evaluation grid (all alike); the robots start on the middle one."""
+
+
 def eval_grid(train_grid: GridConfig, terrain: str, difficulty: float, cols: int) -> GridConfig:
-    """One row at `difficulty`, `cols` columns of the terrain's types (training tile size etc.)."""
+    """EVAL_ROWS rows at `difficulty`, `cols` columns of the terrain's types (training tile size
+    etc.)."""
     return dataclasses.replace(
         train_grid,
-        rows=1,
+        rows=EVAL_ROWS,
         cols=cols,
         proportions=dict(TERRAINS[terrain]),
         types=types_at_difficulty(train_grid.types, difficulty),
@@ -166,6 +175,7 @@ def eval_env_config(
             "terrain.kind": "grid",
             "terrain.grid": grid_cfg,
             "terrain.curriculum": False,
+            "terrain.fixed_level": EVAL_ROWS // 2,
             "commands.lin_vel_x": (-lin, lin),
             "commands.lin_vel_y": (-lin, lin),
             "commands.ang_vel_z": (-ang, ang),
@@ -211,7 +221,8 @@ def rollout(env, actor, steps: int, platform_half: float = 0.0) -> dict[str, tor
 
     Besides the velocities, commands and terminations it records `off_platform`: whether the base
     is outside the flat centre platform of its tile (|dx| or |dy| > platform_half from its origin),
-    i.e. whether the step was taken on the evaluated terrain."""
+    i.e. whether the step was taken on the evaluated terrain; and `off_grid`: whether it is past
+    the tiles, on the grid's flat border."""
     import warp as wp
 
     n, dev = env.num_envs, env.device
@@ -220,6 +231,9 @@ def rollout(env, actor, steps: int, platform_half: float = 0.0) -> dict[str, tor
     ang_t = wp.to_torch(env.base_ang_vel)
     pos_t = wp.to_torch(env.base_pos)
     origin_t = wp.to_torch(env.env_origin)
+    tiles = torch.as_tensor(env.tile_origins.numpy().reshape(-1, 3)[:, :2], device=dev)
+    half_tile = torch.as_tensor(env.cfg.terrain.grid.tile_size, device=dev) / 2
+    grid_lo, grid_hi = tiles.amin(dim=0) - half_tile, tiles.amax(dim=0) + half_tile
     log = {
         "lin_vel_xy": torch.zeros((steps, n, 2), device=dev),
         "ang_vel_z": torch.zeros((steps, n), device=dev),
@@ -227,6 +241,7 @@ def rollout(env, actor, steps: int, platform_half: float = 0.0) -> dict[str, tor
         "terminated": torch.zeros((steps, n), dtype=torch.bool, device=dev),
         "time_out": torch.zeros((steps, n), dtype=torch.bool, device=dev),
         "off_platform": torch.zeros((steps, n), dtype=torch.bool, device=dev),
+        "off_grid": torch.zeros((steps, n), dtype=torch.bool, device=dev),
     }
     env.log_interval = 1 << 30  # no episode logs needed
     obs = env.get_observations()
@@ -241,6 +256,8 @@ def rollout(env, actor, steps: int, platform_half: float = 0.0) -> dict[str, tor
             log["time_out"][t] = time_out
             offset = (pos_t[:, :2] - origin_t[:, :2]).abs().amax(dim=1)
             log["off_platform"][t] = offset > platform_half
+            xy = pos_t[:, :2]
+            log["off_grid"][t] = ((xy < grid_lo) | (xy > grid_hi)).any(dim=1)
     return log
 
 
@@ -347,6 +364,7 @@ def evaluate(
                 m = tracking_mse(cat["lin_vel_xy"], cat["ang_vel_z"], cat["command"], alive)
                 counted = alive.sum().clamp(min=1)
                 m["off_platform"] = float((cat["off_platform"] & alive).sum() / counted)
+                m["off_grid"] = float((cat["off_grid"] & alive).sum() / counted)
                 cell = {
                     "checkpoint": os.path.abspath(path),
                     "label": label,
@@ -362,7 +380,8 @@ def evaluate(
                     print(
                         f"{label:>24} {terrain:>13} {rname:>13}: lin {m['lin_mse']:.4f}  "
                         f"ang {m['ang_mse']:.4f}  falls {m['fall_rate']:.3f}  "
-                        f"off platform {m['off_platform']:.2f}  ({time.perf_counter() - t_start:.0f} s)",
+                        f"off platform {m['off_platform']:.2f}  off grid {m['off_grid']:.3f}  "
+                        f"({time.perf_counter() - t_start:.0f} s)",
                         flush=True,
                     )
     settings = {

@@ -165,7 +165,7 @@ def write_report(report: dict, out_dir: str) -> list[str]:
     paths = [os.path.join(out_dir, f"table1.{ext}") for ext in ("json", "csv", "txt")]
     atomic_write_text(paths[0], json.dumps(report, indent=1))
     fields = ["label", "variant", "terrain", "range", "lin_range", "ang_range", "lin_mse", "ang_mse"]
-    fields += ["fall_rate", "off_platform", "counted_steps", "trials", "checkpoint"]
+    fields += ["fall_rate", "off_platform", "off_grid", "counted_steps", "trials", "checkpoint"]
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=[*fields, "difficulty", "steps", "card", "commit"])
     w.writeheader()

@@ -40,6 +40,9 @@ def test_mjcf_facts_match_the_compiled_model():
         ("commands.curriculum_min_iterations", -1, ">= 0"),
         ("commands.curriculum_min_iterations", 2.5, "an integer"),
         ("terrain.friction", 0.0, "positive"),
+        ("terrain.fixed_level", 10, r"None or a row in \[0, 9\]"),
+        ("terrain.fixed_level", -1, r"\[0, 9\]"),
+        ("terrain.fixed_level", 1.0, r"\[0, 9\]"),
         ("terrain.friction", math.inf, "finite"),
         ("episode_length_s", 0.01, r"more than 0\.01 s"),  # 0.5 policy steps rounds to 0
         ("episode_length_s", math.inf, "finite"),

@@ -64,17 +64,19 @@ def test_eval_grid_tiles_are_the_training_tiles_at_the_difficulty(terrain):
     d = 0.7
     train_grid = TINY_GRID
     grid = build_grid(ev.eval_grid(train_grid, terrain, d, cols=2))
-    assert grid.heights.shape[1] == round((4.0 + 2 * 2.0) / 0.1) + 1  # one row of tiles along x
+    assert grid.heights.shape[1] == round((ev.EVAL_ROWS * 4.0 + 2 * 2.0) / 0.1) + 1  # rows along x
     res = train_grid.resolution
     xs = -2.0 + res * np.arange(41)
     gx, gy = np.meshgrid(xs, xs)
     names = column_types(grid.config)
     assert set(names) == set(ev.TERRAINS[terrain])
-    for j, (tile, name) in enumerate(zip(grid.tiles[0], names, strict=True)):
-        fn, cfg_name = gen.GENERATORS[name]
-        rng = np.random.default_rng([0, 0, j])
-        reference = fn(d, train_grid.tile_size, rng, getattr(train_grid.types, cfg_name))
-        np.testing.assert_allclose(tile.sample(gx, gy), reference.sample(gx, gy), atol=1e-9)
+    assert len(grid.tiles) == ev.EVAL_ROWS  # every row holds the tiles of `d`, not of i / rows
+    for i, row in enumerate(grid.tiles):
+        for j, (tile, name) in enumerate(zip(row, names, strict=True)):
+            fn, cfg_name = gen.GENERATORS[name]
+            rng = np.random.default_rng([0, i, j])
+            reference = fn(d, train_grid.tile_size, rng, getattr(train_grid.types, cfg_name))
+            np.testing.assert_allclose(tile.sample(gx, gy), reference.sample(gx, gy), atol=1e-9)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -117,6 +119,7 @@ def test_tiny_evaluation_fills_every_cell(tiny_report):
         assert math.isfinite(c["lin_mse"]) and math.isfinite(c["ang_mse"]), c
         assert 0.0 <= c["fall_rate"] <= 1.0
         assert 0.0 <= c["off_platform"] <= 1.0
+        assert 0.0 <= c["off_grid"] <= c["off_platform"]  # past the tiles is off the platform too
         assert c["trials"] == 4
         assert c["counted_steps"] > 0
     s = tiny_report["settings"]
@@ -204,6 +207,7 @@ def test_robots_start_on_the_evaluated_terrain_unless_told_otherwise():
         )
         assert cfg.init.xy_range == pytest.approx(high)
         env = Go2Env(cfg, device="cpu")
+        assert (env.terrain_level.numpy() == ev.EVAL_ROWS // 2).all()  # all on the middle row
         offset = np.abs(env.base_pos.numpy()[:, :2] - env.env_origin.numpy()[:, :2]).max(axis=1)
         assert offset.max() <= high + 1e-5
         assert offset.max() > low  # 64 draws: some robot starts past the platform (or near 1 m)
