@@ -116,13 +116,13 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
         cfg = self.cfg
         with wp.ScopedDevice(self.wp_device):
             rows = self.num_levels
-            if cfg.terrain.curriculum and not cfg.eval_mode:
-                top = min(cfg.terrain.max_init_level, rows - 1)
-            else:
-                top = rows - 1
             if cfg.terrain.fixed_level is not None:
                 self.terrain_level.fill_(cfg.terrain.fixed_level)
             else:
+                if cfg.terrain.curriculum and not cfg.eval_mode:
+                    top = min(cfg.terrain.max_init_level, rows - 1)
+                else:
+                    top = rows - 1
                 curriculum.initial_terrain_levels(cfg.seed, top, self.terrain_level)
         self._start_all_episodes()
 

@@ -254,9 +254,9 @@ def rollout(env, actor, steps: int, platform_half: float = 0.0) -> dict[str, tor
             log["ang_vel_z"][t] = ang_t[:, 2]
             log["terminated"][t] = done.bool() & ~time_out
             log["time_out"][t] = time_out
-            offset = (pos_t[:, :2] - origin_t[:, :2]).abs().amax(dim=1)
-            log["off_platform"][t] = offset > platform_half
             xy = pos_t[:, :2]
+            offset = (xy - origin_t[:, :2]).abs().amax(dim=1)
+            log["off_platform"][t] = offset > platform_half
             log["off_grid"][t] = ((xy < grid_lo) | (xy > grid_hi)).any(dim=1)
     return log
 

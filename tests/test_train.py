@@ -349,6 +349,12 @@ def _stored_targets(tmp_path, name: str, steps: int, *overrides: str):
     return alg.storage.observations["estimator_target"].clone(), seen, dones
 
 
+def _state_of(obs) -> torch.Tensor:
+    """The estimator-target layout of a noiseless observation: policy[3:45] (command first, left
+    out) and the critic's base velocity x 2 (its entries 45-47)."""
+    return torch.cat([obs["policy"][:, 3:45], obs["critic"][:, 45:48]], dim=1)
+
+
 def test_the_estimator_learns_each_step_from_the_next_state_reset_or_not(tmp_path):
     """The transition of step t stores the noiseless state that follows its action: o_{t+1}[3:45]
     and the base velocity x 2. At a reset env.step returns the new episode's observation, and the
@@ -357,15 +363,12 @@ def test_the_estimator_learns_each_step_from_the_next_state_reset_or_not(tmp_pat
     steps = 5
     targets, seen, dones = _stored_targets(tmp_path, "long", steps)
     assert not any(d.any() for d in dones)
-    for t in range(steps):  # policy: command (3) first; critic: the 45, then base velocity x 2
-        expected = torch.cat([seen[t]["policy"][:, 3:45], seen[t]["critic"][:, 45:48]], dim=1)
-        torch.testing.assert_close(targets[t], expected, rtol=0, atol=0)
+    for t in range(steps):
+        torch.testing.assert_close(targets[t], _state_of(seen[t]), rtol=0, atol=0)
     # 3 policy steps of 0.02 s: every env times out at the third step and starts afresh
     short, seen_short, dones_short = _stored_targets(tmp_path, "short", steps, "env.episode_length_s=0.06")
     assert [bool(d.all()) for d in dones_short] == [False, False, True, False, False]
     assert torch.equal(short[:3], targets[:3])  # up to the time-out, the long run's targets
-    after_reset = torch.cat([seen_short[2]["policy"][:, 3:45], seen_short[2]["critic"][:, 45:48]], 1)
-    assert not torch.allclose(short[2], after_reset, atol=1e-3)  # not the new episode's start
+    assert not torch.allclose(short[2], _state_of(seen_short[2]), atol=1e-3)  # not the new start
     for t in (3, 4):  # and from the new episode on, its own next states again
-        expected = torch.cat([seen_short[t]["policy"][:, 3:45], seen_short[t]["critic"][:, 45:48]], dim=1)
-        torch.testing.assert_close(short[t], expected, rtol=0, atol=0)
+        torch.testing.assert_close(short[t], _state_of(seen_short[t]), rtol=0, atol=0)
