@@ -198,8 +198,9 @@ class RewardConfig:
     tracking_sigma: float = 0.25
     """Width of the exponential tracking kernels."""
     base_height_target: float = go2.NOMINAL_BASE_HEIGHT
-    """Target base height above the terrain: the Go2 model's measured standing height under the
-    PD law (0.265 m; Go1's 0.30 would ask for straight legs)."""
+    """Target base height above the terrain (the height scan's mean, legged_gym's and HIMloco's
+    ground): the Go2 model's measured standing height under the PD law (0.265 m; Go1's 0.30 would
+    ask for straight legs)."""
     clearance_target: float = -0.18
     """Target foot height in the base frame while swinging: 8 cm above the Go2's stance
     (-0.245 m), the same lift as HIMloco's -0.20 m on the taller Go1."""
@@ -279,8 +280,9 @@ class TerminationConfig:
     max_tilt: float = 1.0
     """Terminate when the base tilts more than this (rad) from upright."""
     min_base_height: float = 0.1
-    """Terminate when the base centre is lower than this above the terrain under it (m): lying on
-    the ground, or off the edge of the heightfield."""
+    """Terminate when the base centre is lower than this above the terrain under it (m; the mean
+    of the 187-point height scan, as the base-height reward): lying on the ground, or off the edge
+    of the heightfield."""
     diverged_speed: float = 100.0
     """A generalised velocity entry above this (rad/s for the base's rotation and the joints, m/s
     for the base's translation) marks the env's state as diverged (exploding contacts), as NaN/inf

@@ -215,7 +215,13 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
             self.leg_contact,
         )
         observations.terrain_heights(
-            self.hfield, self.no_offsets, self.base_pos, self.heading, self.no_heights, self.terrain_height
+            self.hfield,
+            self.scan_offsets,
+            self.base_pos,
+            self.heading,
+            self.scan_heights,
+            self.terrain_height,
+            self.terrain_mean,
         )
         r = cfg.rewards
         rewards.compute_rewards(
@@ -233,7 +239,7 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
             self.base_lin_vel,
             self.base_ang_vel,
             self.projected_gravity,
-            self.terrain_height,
+            self.terrain_mean,
             self.joint_pos,
             self.joint_vel,
             self.joint_vel_prev,
@@ -259,7 +265,7 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
             self.base_contact,
             self.projected_gravity,
             self.base_pos,
-            self.terrain_height,
+            self.terrain_mean,
             self.diverged,
             self.episode_step,
             d.overflow,

@@ -213,6 +213,9 @@ class EnvSetupMixin:
         self.leg_contact = z(n, dtype=int)
         self.diverged = z(n, dtype=int)
         self.terrain_height = z(n, dtype=float)
+        """World z of the terrain at the point under the base."""
+        self.terrain_mean = z(n, dtype=float)
+        """Mean world z of the height scan: the ground of the base-height reward and termination."""
         # commands, disturbances, episode
         self.command = z(n, dtype=wp.vec3)
         self.heading_target = z(n, dtype=float)
@@ -258,8 +261,6 @@ class EnvSetupMixin:
         o = cfg.observations
         self.scan_offsets = wp.array(observations.scan_offsets(), dtype=wp.vec2)
         self.scan_heights = z((n, observations.NUM_SCAN_POINTS), dtype=float)
-        self.no_offsets = z(0, dtype=wp.vec2)
-        self.no_heights = z((n, 0), dtype=float)
         self.actor_obs = z((n, observations.NUM_ACTOR_OBS), dtype=float)
         self.critic_obs = z((n, observations.NUM_CRITIC_OBS), dtype=float)
         self.estimator_target = z((n, observations.NUM_ESTIMATOR_TARGET), dtype=float)

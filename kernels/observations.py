@@ -89,6 +89,20 @@ def _sample_terrain_heights(
         base_height_out[worldid] = h
 
 
+@wp.kernel
+def _average_scan_heights(
+    # in
+    heights: wp.array2d(dtype=float),
+    # out
+    mean_out: wp.array(dtype=float),
+):
+    worldid = wp.tid()
+    total = float(0.0)
+    for i in range(heights.shape[1]):  # serial, not atomic: the same sum order on every device
+        total += heights[worldid, i]
+    mean_out[worldid] = total / float(heights.shape[1])
+
+
 @wp.func
 def _proprio_value(
     i: int,
@@ -243,8 +257,9 @@ def terrain_heights(
     heading: wp.array,
     heights_out: wp.array,
     base_height_out: wp.array,
+    scan_mean_out: wp.array | None = None,
 ):
-    """Terrain z under each env's scan points and under its base.
+    """Terrain z under each env's scan points and under its base, and the scan's mean.
 
     Args:
       hfield: the terrain heightfield.
@@ -253,13 +268,21 @@ def terrain_heights(
       base_pos: (nworld,) base positions; heading: (nworld,) base yaw.
       heights_out: (nworld, npoint) world z of the terrain under the scan points.
       base_height_out: (nworld,) world z of the terrain under the base.
+      scan_mean_out: (nworld,) if given, the mean of each env's npoint heights: the ground the
+        base-height reward and the too-low termination measure from (legged_gym and HIMloco use
+        the scan's mean too). On stairs the point under the base jumps by a riser as the base
+        passes an edge; the mean over the 1.6 x 1.0 m scan moves smoothly.
     """
+    if scan_mean_out is not None and offsets.shape[0] == 0:
+        raise ValueError("terrain_heights: scan_mean_out needs at least one scan offset, got none")
     wp.launch(
         _sample_terrain_heights,
         dim=(base_pos.shape[0], offsets.shape[0] + 1),
         inputs=[hfield, offsets, base_pos, heading],
         outputs=[heights_out, base_height_out],
     )
+    if scan_mean_out is not None:
+        wp.launch(_average_scan_heights, dim=base_pos.shape[0], inputs=[heights_out], outputs=[scan_mean_out])
 
 
 def observations(

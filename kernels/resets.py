@@ -315,7 +315,8 @@ def check_terminations(
         contact buffer ran full): counted once, not reset.
       base_contact, diverged: (nworld,) int flags from kernels.state.
       projected_gravity: (nworld,) vec3. base_pos: (nworld,) vec3.
-      terrain_height: (nworld,) terrain z under the base.
+      terrain_height: (nworld,) the ground under the base, world z (the env passes the height
+        scan's mean).
       episode_step_out: (nworld,) int, incremented.
       overflow_out: (nworld,) MuJoCo Warp's sticky overflow bitmask, cleared after reading.
       done_out, time_out_out, terminated_out: (nworld,) int.

@@ -13,7 +13,7 @@ Terms, in REWARD_TERMS order (v, w: base-frame linear and angular velocity, g: p
   orientation       g_x^2 + g_y^2
   dof_acc           sum_j ((qd_j - qd_prev_j) / dt)^2
   joint_power       sum_j |qd_j| |tau_j|
-  base_height       (base_z - terrain_height - target)^2
+  base_height       (base_z - terrain_height - target)^2, terrain_height the height scan's mean
   foot_clearance    sum_f (p_f,z - clearance_target)^2 * |v_f,xy|, where p_f = R^T (foot - base)
                     and v_f = R^T (foot_vel - base_vel): the foot's velocity relative to the
                     base's linear velocity, in the base frame (HIMloco's definition; a stance foot
@@ -298,7 +298,8 @@ def compute_rewards(
       base_quat: (nworld,) base orientation, Warp (x, y, z, w) quaternion, unit norm.
       base_lin_vel, base_ang_vel: (nworld,) base velocities, base frame.
       projected_gravity: (nworld,) unit gravity direction, base frame.
-      terrain_height: (nworld,) terrain height under the base, world z.
+      terrain_height: (nworld,) the ground under the base, world z (the env passes the mean of
+        the height scan, observations.terrain_heights).
       joint_pos, joint_vel: (nworld, njoint) joint angles and velocities.
       joint_vel_prev: (nworld, njoint) joint velocities one policy step earlier.
       joint_torque: (nworld, njoint) applied joint torques.

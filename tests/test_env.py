@@ -191,6 +191,33 @@ def test_time_outs_are_reported_for_bootstrapping(device):
     assert env.episode_step.numpy().tolist() == [0, 0, 0]
 
 
+def test_base_height_is_measured_from_the_mean_of_the_height_scan(device):
+    """On stairs the ground of the base-height reward is the scan's mean (legged_gym, HIMloco), not
+    the one point under the base, which jumps by a riser at each edge."""
+    stairs = dataclasses.replace(SMALL_GRID, proportions={"stairs_up": 0.5, "stairs_down": 0.5}, cols=2)
+    cfg = small_cfg(
+        8,
+        **{
+            "terrain.grid": stairs,
+            "init.xy_range": 3.5,  # over the treads, not the flat platform at the tile centre
+            "rewards.weights": {"base_height": -1.0},
+            "rewards.only_positive_rewards": False,
+        },
+    )
+    env = Go2Env(cfg, device=device)
+    _, reward, done, _ = env.step(torch.zeros((8, 12), device=env.device))
+    base_z = env.base_pos.numpy()[:, 2]
+    mean = env.scan_heights.numpy().mean(axis=1)  # the same base positions where no env was reset
+    target = cfg.rewards.base_height_target
+    expected = -1.0 * env.dt * (base_z - mean - target) ** 2
+    kept = done.cpu().numpy() == 0
+    assert kept.sum() >= 6
+    np.testing.assert_allclose(reward.cpu().numpy()[kept], expected[kept], rtol=1e-4, atol=1e-7)
+    np.testing.assert_allclose(env.terrain_mean.numpy()[kept], mean[kept], atol=1e-5)
+    # the test tells the two grounds apart: some base is over a tread whose height is off the mean
+    assert np.max(np.abs(mean - env.terrain_height.numpy())[kept]) > 0.02
+
+
 def test_rsl_rl_runner_takes_steps_with_the_env(device, tmp_path):
     from rsl_rl.runners import OnPolicyRunner
 

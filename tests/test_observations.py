@@ -319,6 +319,7 @@ def test_terrain_heights_match_numpy_and_mj_ray(terrain, device):
     with wp.ScopedDevice(device):
         heights = wp.zeros((n, NUM_SCAN_POINTS), dtype=float)
         under = wp.zeros(n, dtype=float)
+        mean = wp.zeros(n, dtype=float)
         terrain_heights(
             _hfield(mjm),
             wp.array(offsets, dtype=wp.vec2),
@@ -326,8 +327,9 @@ def test_terrain_heights_match_numpy_and_mj_ray(terrain, device):
             wp.array(heading),
             heights,
             under,
+            mean,
         )
-        heights, under = heights.numpy(), under.numpy()
+        heights, under, mean = heights.numpy(), under.numpy(), mean.numpy()
     # the scan points: offsets turned by the heading, about the base (float64 from the float32 inputs)
     c, s = np.cos(heading.astype(np.float64))[:, None], np.sin(heading.astype(np.float64))[:, None]
     ox, oy = offsets[:, 0].astype(np.float64), offsets[:, 1].astype(np.float64)
@@ -351,12 +353,15 @@ def test_terrain_heights_match_numpy_and_mj_ray(terrain, device):
     assert np.all(err <= 1e-5 + 8 * ulp * np.maximum(slope, 1.0)), err.max()
     assert np.median(err) < 1e-6
     np.testing.assert_allclose(under, ref_under, atol=1e-5)
+    # the base-height reward's ground: the scan's mean, float32 sums of 187 terms
+    np.testing.assert_allclose(mean, ref.mean(axis=1), atol=2e-5)
+    assert np.max(np.abs(ref.mean(axis=1) - ref_under)) > 0.02  # a case where the two grounds differ
     # the scan sees real relief, not a flat field
     assert np.ptp(ref) > 0.5 and np.sum(np.ptp(ref, axis=1) > 0.02) >= n // 2
 
 
 def test_terrain_heights_base_only(terrain, device):
-    """With no offsets (the env's reward-stage call) only the height under the base is written."""
+    """With no offsets only the height under the base is written; a scan mean is then refused."""
     grid, mjm = terrain
     base_pos = np.array([[3.3, 4.1, 0.4], [12.2, 20.7, 0.4], [-0.5, 30.0, 0.4]], F32)  # last: off the field
     with wp.ScopedDevice(device):
@@ -371,3 +376,13 @@ def test_terrain_heights_base_only(terrain, device):
         )
     ref = grid.height_at(base_pos[:, 0].astype(np.float64), base_pos[:, 1].astype(np.float64))
     np.testing.assert_allclose(under.numpy(), ref, atol=1e-5)
+    with wp.ScopedDevice(device), pytest.raises(ValueError, match="scan_mean_out"):
+        terrain_heights(
+            _hfield(mjm),
+            wp.zeros(0, dtype=wp.vec2),
+            wp.array(base_pos, dtype=wp.vec3),
+            wp.zeros(3, dtype=float),
+            wp.zeros((3, 0), dtype=float),
+            under,
+            wp.zeros(3, dtype=float),
+        )
