@@ -119,6 +119,10 @@ def deployment_info(cfg: TrainConfig, rcfg: dict) -> dict:
         "input_layout": [[name, int(example[name].shape[1])] for name in groups],
         "output": "12 actions; joint target = default_joint_pos + action_scale * action",
         "joint_order": list(go2.JOINT_NAMES),
+        "sdk_motor_order": list(go2.SDK_MOTOR_ORDER),
+        "joint_range": go2.JOINT_RANGES.tolist(),
+        "torque_limit": go2.TORQUE_LIMITS.tolist(),
+        "motor_command": "per motor: q = joint target, dq = 0, kp, kd, tau = 0, every policy_dt",
         "default_joint_pos": go2.DEFAULT_JOINT_POS.tolist(),
         "action_scale": cfg.env.control.action_scale,
         "kp": cfg.env.control.kp,
@@ -139,7 +143,12 @@ def deployment_info(cfg: TrainConfig, rcfg: dict) -> dict:
             "eigenvalue": o.gim_eigenvalue,
             "window": o.gim_window,
             "dt": o.gim_dt,
-            "layout": "channel-major: channel c at columns c*dim .. c*dim+dim-1; state covers o_t..o_{t-T+1}",
+            "layout": "channel-major: channel c at columns c*dim .. c*dim+dim-1; "
+            + (
+                "the state covers o_t..o_{t-T+1} (W)"
+                if o.gim_window is not None
+                else "the recursion eta = A eta + B o_t over every step since the reset"
+            ),
             "reset": o.gim_reset_mode,
             "A": A.tolist(),
             "B": B.tolist(),

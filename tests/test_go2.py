@@ -38,6 +38,7 @@ def test_mass_ranges_and_actuation(mjm):
     assert mjm.body_subtreemass[mjm.body("base").id] == pytest.approx(15.0, abs=0.05)
     assert mjm.body_subtreemass[mjm.body("base").id] == pytest.approx(go2.TOTAL_MASS, abs=1e-6)
     np.testing.assert_allclose(mjm.jnt_range[1:], np.array(EXPECTED_RANGES), atol=1e-6)
+    np.testing.assert_allclose(go2.JOINT_RANGES, mjm.jnt_range[1:], atol=1e-6)
     assert all(mjm.jnt_limited[1:])
     # torque motors: gear 1, no bias, ctrlrange = torque limits
     np.testing.assert_allclose(mjm.actuator_gear[:, 0], 1.0)

@@ -28,6 +28,19 @@ DEFAULT_JOINT_POS = np.array(
 TORQUE_LIMITS = np.array([23.7, 23.7, 45.43] * 4, dtype=np.float64)
 """N m; the MJCF's ctrlrange carries the same numbers."""
 
+JOINT_RANGES = np.array(
+    [[-1.0472, 1.0472], [-1.5708, 3.4907], [-2.7227, -0.83776]] * 2
+    + [[-1.0472, 1.0472], [-0.5236, 4.5379], [-2.7227, -0.83776]] * 2,
+    dtype=np.float64,
+)
+"""(12, 2) joint limits (rad), docs/GO2.md; the MJCF's joint ranges carry the same numbers."""
+
+SDK_MOTOR_ORDER = tuple(
+    f"{leg}_{part}_joint" for leg in ("FR", "FL", "RR", "RL") for part in ("hip", "thigh", "calf")
+)
+"""The Go2's motor indices 0-11 in unitree_sdk2's LowCmd / LowState (its go2 JointIndex: FR, FL, RR,
+RL x hip, thigh, calf), named as JOINT_NAMES names them."""
+
 KP = 20.0
 """Nominal PD stiffness, N m / rad (legged_gym Go2)."""
 KD = 0.5
