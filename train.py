@@ -30,22 +30,25 @@ from gimwarp.train_config import VARIANTS, TrainConfig, apply_variant, rsl_rl_co
 
 @dataclasses.dataclass
 class TrainArgs:
-    variant: str = "gimloco"
-    """One of gimloco, gimloco_no_gim_input, gimloco_no_onestep, himloco, himloco_tcn, ppo."""
+    variant: str | None = None
+    """One of gimloco, gimloco_no_gim_input, gimloco_no_onestep, himloco, himloco_tcn, ppo; None:
+    gimloco (on a --resume: the checkpoint's; a different one is refused, as for every flag of the
+    run's config below)."""
     num_envs: int | None = None
     """Parallel envs; None: 4096 on CUDA, 32 on CPU."""
     max_iterations: int | None = None
     """Learning iterations; None: 2000 on CUDA, 6 on CPU."""
-    seed: int = 1
-    """Seed of the terrain, the env's draws and torch."""
+    seed: int | None = None
+    """Seed of the terrain, the env's draws and torch; None: 1."""
     device: str | None = None
     """"cuda", "cuda:N" or "cpu"; None: CUDA when present."""
-    terrain: str = "grid"
-    """"grid" (curriculum) or "flat"."""
-    num_steps_per_env: int = 24
-    """Rollout length per iteration."""
-    save_interval: int = 50
-    """Iterations between checkpoints."""
+    terrain: str | None = None
+    """"grid" (curriculum) or "flat"; None: grid."""
+    num_steps_per_env: int | None = None
+    """Rollout length per iteration; None: 24."""
+    save_interval: int | None = None
+    """Iterations between checkpoints; None: 50 (on a --resume: the checkpoint's; a value given
+    applies to the resumed part)."""
     resume: str | None = None
     """Checkpoint to continue from (its saved config is used; this run's iteration budget is added)."""
     log_dir: str | None = None
@@ -76,8 +79,44 @@ def _fail(flag: str, value, allowed: str) -> ValueError:
     return ValueError(f"--{flag.replace('_', '-')} = {value!r} is invalid: allowed {allowed}")
 
 
+_RUN_DEFAULTS = {
+    "variant": "gimloco",
+    "seed": 1,
+    "terrain": "grid",
+    "num_steps_per_env": 24,
+    "save_interval": 50,
+}
+"""The values of TrainArgs' None-default run flags for a new run."""
+
+
+def _run_flags(cfg: TrainConfig) -> dict:
+    """The run flags' values in a resolved config (what a --resume continues)."""
+    return {
+        "variant": cfg.variant,
+        "num_envs": cfg.env.num_envs,
+        "seed": cfg.env.seed,
+        "terrain": cfg.env.terrain.kind,
+        "num_steps_per_env": cfg.num_steps_per_env,
+    }
+
+
+def check_resume_flags(args: TrainArgs, cfg: TrainConfig) -> None:
+    """A --resume continues its checkpoint's run: a run flag that says otherwise is refused, not
+    silently dropped (--overrides changes the resumed config on purpose)."""
+    for name, saved in _run_flags(cfg).items():
+        given = getattr(args, name)
+        if given is not None and given != saved:
+            raise _fail(
+                name,
+                given,
+                f"the checkpoint's {saved!r} on a --resume (leave the flag out; change the config with "
+                "--overrides)",
+            )
+
+
 def build_config(args: TrainArgs, on_gpu: bool) -> TrainConfig:
     """The TrainConfig of these arguments (validated, before any device work)."""
+    args = dataclasses.replace(args, **{k: v for k, v in _RUN_DEFAULTS.items() if getattr(args, k) is None})
     if args.variant not in VARIANTS:
         raise _fail("variant", args.variant, ", ".join(VARIANTS))
     if args.terrain not in ("grid", "flat"):
@@ -175,7 +214,14 @@ def setup(args: TrainArgs):
         saved = torch.load(args.resume, weights_only=False, map_location="cpu")
         cfg, resumed_iter = from_dict(TrainConfig, saved["config"]), saved["iter"]
         del saved
+        check_resume_flags(args, cfg)
+        if args.save_interval is not None:
+            if args.save_interval < 1:
+                raise _fail("save_interval", args.save_interval, ">= 1")
+            cfg = dataclasses.replace(cfg, save_interval=args.save_interval)
         if args.max_iterations is not None:
+            if args.max_iterations < 0:
+                raise _fail("max_iterations", args.max_iterations, ">= 0")
             cfg = dataclasses.replace(cfg, max_iterations=args.max_iterations)
         cfg = apply_overrides(cfg, args.overrides)
         # Validation only: the saved config is resolved already, and apply_variant's defaults (the
@@ -199,7 +245,12 @@ def setup(args: TrainArgs):
         if resumed_iter is not None and os.path.isfile(info_path):
             # A resume in a folder with a run in it: the earlier part's card, commit and command stay
             # beside this part's (named as scripts/collect_chunk.sh names one per chunk).
-            os.replace(info_path, os.path.join(log_dir, f"run_info_to_{resumed_iter}.json"))
+            # A retried resume from the same checkpoint keeps both earlier records.
+            kept, k = os.path.join(log_dir, f"run_info_to_{resumed_iter}.json"), 1
+            while os.path.exists(kept):
+                k += 1
+                kept = os.path.join(log_dir, f"run_info_to_{resumed_iter}_{k}.json")
+            os.replace(info_path, kept)
         atomic_write_text(info_path, json.dumps(run_info(device, world), indent=1))
 
     from gimwarp.env import Go2Env
@@ -222,25 +273,27 @@ def setup(args: TrainArgs):
     return runner, cfg, rank
 
 
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt(f"signal {signum}")
-
-
 def main(args: TrainArgs) -> str:
     """Train; returns the final checkpoint's path (empty on ranks other than 0). Ctrl-C and
-    SIGTERM (a scheduler's pre-emption, `timeout`, `kill`) save a checkpoint before exiting."""
+    SIGTERM (a scheduler's pre-emption, `timeout`, `kill`) stop the run after the iteration under
+    way, save its checkpoint and raise KeyboardInterrupt (no export); a second one stops at once,
+    unsaved (the last periodic checkpoint stays)."""
     runner, cfg, rank = setup(args)
-    previous = signal.signal(signal.SIGTERM, _interrupt)
+    stops = (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.signal(s, lambda signum, frame: runner.request_stop(signum)) for s in stops}
     try:
         runner.learn(num_learning_iterations=cfg.max_iterations)
     except KeyboardInterrupt:
-        if rank == 0:
-            path = runner.checkpoint_path(f"model_{runner.current_learning_iteration}.pt")
-            runner.save(path)
-            print(f"\nInterrupted: saved {path}; continue with --resume {path}", file=sys.stderr)
+        print("\nInterrupted mid-iteration: no checkpoint written", file=sys.stderr)
         raise
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    if runner.stop_signal is not None:
+        path = runner.checkpoint_path()
+        if rank == 0:
+            print(f"Interrupted: saved {path}; continue with --resume {path}", file=sys.stderr)
+        raise KeyboardInterrupt(f"signal {runner.stop_signal}")
     if rank > 0:
         return ""
     final = runner.checkpoint_path()

@@ -51,15 +51,42 @@ def from_dict(cls, data: dict):
     return cls(**{k: _build(hints[k], v) for k, v in data.items()})
 
 
-def atomic_write_text(path: str, text: str) -> None:
-    """Write a file so that readers see the old or the new content, never a partial one."""
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def atomic_write(path: str, write, mode: str = "wb") -> None:
+    """Write a file through `write(file)` so that readers, and a crash or kill at any moment, see
+    the old or the new content, never a partial one: a temporary file in the same folder, synced,
+    renamed over `path`, the folder synced so that the rename itself survives a power cut. The
+    temporary file is removed on any error; the file gets the usual permissions (mkstemp's 0600
+    with the umask applied as open() would)."""
     folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with os.fdopen(fd, mode) as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    dir_fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+
+
+def atomic_write_text(path: str, text: str) -> None:
+    """Write a text file atomically (atomic_write)."""
+    atomic_write(path, lambda f: f.write(text), mode="w")
 
 
 def save_yaml(cfg, path: str) -> None:

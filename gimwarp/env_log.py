@@ -91,17 +91,22 @@ class EnvLogMixin:
 
     # The curricula: what a small checkpoint (no env state) keeps, a few bytes per env.
     _CURRICULUM_STATE = ("terrain_level", "lin_x_range", "iteration", "last_increase")
+    _OPTIONAL_STATE = ("step_count",)
+    """Also restored when present (checkpoints since it was added): the env-step counter that keys
+    every random draw (kernels/random.py), so that a resumed chunk does not replay the draws of the
+    chunk before it."""
 
     def curriculum_state_dict(self) -> dict:
         """Terrain levels and command-curriculum state, as host numpy arrays."""
-        return {k: getattr(self, k).numpy().copy() for k in self._CURRICULUM_STATE}
+        return {k: getattr(self, k).numpy().copy() for k in self._CURRICULUM_STATE + self._OPTIONAL_STATE}
 
     def load_curriculum_state_dict(self, state: dict) -> None:
         """Continue the curricula of a checkpoint with fresh robots: every env restarts its episode
         at the saved terrain level, and the command range, iteration count and last widening are
         the saved ones. Without it a resume from a small checkpoint would send the trained policy
         back to the start levels and the base command range."""
-        for k in self._CURRICULUM_STATE:
+        keys = self._CURRICULUM_STATE + tuple(k for k in self._OPTIONAL_STATE if k in state)
+        for k in keys:
             if k not in state:
                 raise ValueError(f"curriculum state is missing {k!r} (saved by another version?)")
             arr = getattr(self, k)
@@ -116,7 +121,7 @@ class EnvLogMixin:
                 f"curriculum state 'terrain_level' spans {levels.min()}..{levels.max()}, this grid has "
                 f"levels 0..{self.num_levels - 1}"
             )
-        for k in self._CURRICULUM_STATE:
+        for k in keys:
             getattr(self, k).assign(state[k])
         self._start_all_episodes()
         self._clear_log_accumulators()  # the restart is not part of any logged interval

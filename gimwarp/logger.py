@@ -5,7 +5,12 @@ step, which makes the host wait for the device each step and stalls the launch q
 episode returns and lengths of finished episodes are accumulated on the device and read once per
 iteration, in `log`. "Mean reward" / "Mean episode length" are then the means over the episodes
 that finished during the iteration (rsl-rl's are over the last 100 episodes; with thousands of
-envs an iteration ends far more than 100).
+envs an iteration ends far more than 100); not logged in an iteration where none finished.
+
+With no sync in the rollout, rsl-rl's collection clock would stop when the host has queued the last
+step's kernels, and the device's remaining work would count as learning time. The last step of
+each rollout therefore waits for the device: one sync per iteration, and Perf/collection_time and
+Perf/learning_time split where the device's work does.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ class DeviceLogger(Logger):
         """Called with the iteration number after each iteration's log (the runner's time limit)."""
         # finished episodes this iteration: (return sum, length sum, count)
         self._finished = torch.zeros(3, dtype=torch.float64, device=self.device)
+        self._rollout_steps = 0
 
     def process_env_step(self, rewards, dones, extras, intrinsic_rewards=None) -> None:
         if self.writer is None:
@@ -42,13 +48,18 @@ class DeviceLogger(Logger):
         keep = 1.0 - done
         self.cur_reward_sum *= keep
         self.cur_episode_length *= keep
+        self._rollout_steps += 1
+        if self._rollout_steps == self.cfg["num_steps_per_env"]:  # the rollout's last step
+            self._rollout_steps = 0
+            if self.cur_reward_sum.is_cuda:
+                torch.cuda.synchronize(self.cur_reward_sum.device)
 
     def log(self, *args, **kwargs) -> None:
         if self.writer is not None:
             total_return, total_length, count = self._finished.tolist()  # the one read per iteration
+            self.rewbuffer.clear()
+            self.lenbuffer.clear()
             if count > 0:
-                self.rewbuffer.clear()
-                self.lenbuffer.clear()
                 self.rewbuffer.append(total_return / count)
                 self.lenbuffer.append(total_length / count)
             self._finished.zero_()

@@ -10,31 +10,20 @@ an uninterrupted one bit for bit.
 from __future__ import annotations
 
 import os
-import tempfile
+import sys
 import time
 
 import torch
 from rsl_rl.runners import OnPolicyRunner
 
+from gimwarp.config_io import atomic_write
 from gimwarp.logger import DeviceLogger
 
 
 def atomic_torch_save(obj, path: str) -> None:
-    """torch.save through a temporary file in the same folder and os.replace: a crash mid-write
-    leaves the previous checkpoint intact."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".pt")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """torch.save through config_io.atomic_write: a crash mid-write leaves the previous checkpoint
+    intact."""
+    atomic_write(path, lambda f: torch.save(obj, f))
 
 
 def rng_state() -> dict:
@@ -56,8 +45,9 @@ def distributed_rank() -> tuple[int, int, int]:
     return int(os.getenv("RANK", "0")), int(os.getenv("LOCAL_RANK", "0")), int(os.getenv("WORLD_SIZE", "1"))
 
 
-class TimeLimitReached(Exception):
-    """Raised after the iteration that ended past the runner's time limit (caught in `learn`)."""
+class _StopAfterIteration(Exception):
+    """Raised after a completed iteration when the run is to stop there (the time limit, a signal);
+    caught in `learn`, which saves that iteration's checkpoint."""
 
 
 class GIMRunner(OnPolicyRunner):
@@ -104,6 +94,11 @@ class GIMRunner(OnPolicyRunner):
         """Stop after the first iteration that ends this many seconds after `learn` began (then
         save and return as at the end of a run): a chunk of a long run fits a bounded job."""
         self._learn_start = 0.0
+        self.stop_signal: int | None = None
+        """A signal asked the run to stop (`request_stop`): it stops after the iteration under way."""
+        self._completed_here = False
+        """An iteration completed in this process (a save before one would repeat the last state
+        under the next iteration's number)."""
         # Same arguments as the parent's Logger; per-step bookkeeping stays on the device.
         self.logger = DeviceLogger(
             log_dir=log_dir,
@@ -115,36 +110,58 @@ class GIMRunner(OnPolicyRunner):
             gpu_global_rank=self.gpu_global_rank,
             device=self.device,
         )
-        self.logger.after_log = self._check_time_limit
+        self.logger.after_log = self._after_iteration
+
+    def request_stop(self, signum: int) -> None:
+        """Stop after the iteration under way, with its checkpoint (train.py's Ctrl-C and SIGTERM
+        handler). A signal mid-iteration must not save: the env, the rollout and the update would
+        be caught half done and stored under the last completed iteration's number. A second
+        signal stops at once, without a checkpoint."""
+        if self.stop_signal is not None:
+            raise KeyboardInterrupt(f"signal {signum} again: stopped mid-iteration, nothing saved")
+        self.stop_signal = signum
+        print(f"\nsignal {signum}: stopping after this iteration (again: at once, unsaved)", file=sys.stderr)
 
     def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
         self._learn_start = time.monotonic()
         try:
             super().learn(num_learning_iterations, init_at_random_ep_len)
-        except TimeLimitReached:
+        except _StopAfterIteration as stop:
             if self.logger.writer is not None:
                 self.save(self.checkpoint_path())
                 self.logger.writer.flush()
-            minutes = self.time_limit_s / 60
-            print(f"Time limit of {minutes:g} min reached after iteration {self.current_learning_iteration}")
+            print(f"{stop} after iteration {self.current_learning_iteration}")
 
-    def _check_time_limit(self, it: int) -> None:
-        if self.time_limit_s is None:
-            return
-        over = torch.tensor(float(time.monotonic() - self._learn_start >= self.time_limit_s))
-        if self.is_distributed:  # rank 0's clock decides, so that every rank stops at the same iteration
-            over = over.to(self.device)
-            torch.distributed.broadcast(over, src=0)
-        if over.item():
-            raise TimeLimitReached
+    def _after_iteration(self, it: int) -> None:
+        self._completed_here = True
+        elapsed = time.monotonic() - self._learn_start
+        timed_out = self.time_limit_s is not None and elapsed >= self.time_limit_s
+        stop = torch.tensor([float(timed_out), float(self.stop_signal is not None)])
+        if self.is_distributed:  # rank 0 decides, so that every rank stops at the same iteration
+            stop = stop.to(self.device)
+            torch.distributed.broadcast(stop, src=0)
+        timed_out, signalled = stop.tolist()
+        if signalled:
+            raise _StopAfterIteration(f"Stopped by signal {self.stop_signal}")
+        if timed_out:
+            raise _StopAfterIteration(f"Time limit of {self.time_limit_s / 60:g} min reached")
 
     def save(self, path: str, infos: dict | None = None) -> None:
+        if not self._completed_here:
+            # rsl-rl's end-of-run save after zero iterations: the loaded (or untrained) state
+            # would be stored as one more completed iteration.
+            print(f"No iteration completed: {os.path.basename(path)} not written", file=sys.stderr)
+            return
         saved = self.alg.save()
         saved["iter"] = self.current_learning_iteration
         saved["infos"] = infos
         saved["config"] = self.resolved_config
         if self.save_env_state:
             saved["env_state"] = self.env.state_dict()
+            saved["logger_state"] = {  # the episodes under way, for the episode statistics
+                "cur_reward_sum": self.logger.cur_reward_sum.cpu(),
+                "cur_episode_length": self.logger.cur_episode_length.cpu(),
+            }
         saved["curriculum_state"] = self.env.curriculum_state_dict()
         saved["rng"] = rng_state()
         atomic_torch_save(saved, path)
@@ -165,6 +182,9 @@ class GIMRunner(OnPolicyRunner):
             return loaded.get("infos")
         if "env_state" in loaded:
             self.env.load_state_dict(loaded["env_state"])
+            if "logger_state" in loaded:
+                for k, v in loaded["logger_state"].items():
+                    getattr(self.logger, k).copy_(v)
         elif "curriculum_state" in loaded:
             self.env.load_curriculum_state_dict(loaded["curriculum_state"])
         if "rng" in loaded:

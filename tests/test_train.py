@@ -55,8 +55,10 @@ def _params(path):
 
 
 def test_resume_equals_an_uninterrupted_run(tmp_path):
-    full = train.main(_args(tmp_path / "a", max_iterations=4))
-    part = train.main(_args(tmp_path / "b", max_iterations=2))
+    # 10-step episodes: some end in every iteration, and across the resume
+    short = ("env.episode_length_s=0.2",)
+    full = train.main(_args(tmp_path / "a", max_iterations=4, overrides=short))
+    part = train.main(_args(tmp_path / "b", max_iterations=2, overrides=short))
     resumed = train.main(_args(tmp_path / "c", max_iterations=2, resume=part))
     p_full, it_full = _params(full)
     p_res, it_res = _params(resumed)
@@ -66,7 +68,8 @@ def test_resume_equals_an_uninterrupted_run(tmp_path):
     # The logged metrics continue too: the first log after the resume covers only its own steps.
     scalars_full = read_scalars(str(tmp_path / "a" / "gimloco" / "run"))
     scalars_res = read_scalars(str(tmp_path / "c" / "gimloco" / "run"))
-    for tag in ("Metrics/NLTS", "Metrics/NATS"):
+    # The episodes under way at the checkpoint travel with it: the episode statistics continue.
+    for tag in ("Metrics/NLTS", "Metrics/NATS", "Train/mean_episode_length", "Train/mean_reward"):
         logged_full, logged_res = (dict(zip(*s[tag], strict=True)) for s in (scalars_full, scalars_res))
         assert sorted(logged_res) == [2, 3], tag
         for it in (2, 3):
@@ -85,6 +88,10 @@ def test_small_checkpoints_without_env_state_still_resume(tmp_path):
     resumed = train.main(_args(tmp_path / "c", max_iterations=1, resume=part))
     ckpt = torch.load(resumed, weights_only=False)
     assert ckpt["iter"] == 1
+    # the env-step counter that keys every random draw goes on (the fresh start's draws, then the
+    # resumed iteration's 6 steps): new numbers, not the first iteration's again
+    step_count = saved["curriculum_state"]["step_count"]
+    np.testing.assert_array_equal(ckpt["curriculum_state"]["step_count"], step_count + 1 + 6)
     np.testing.assert_allclose(ckpt["curriculum_state"]["lin_x_range"], (-1.6, 1.6))
     levels = ckpt["curriculum_state"]["terrain_level"]
     assert levels.min() >= 0 and levels.mean() > 0.5  # from all at 1: a demotion or two at most
@@ -110,28 +117,101 @@ def test_time_limit_stops_after_the_iteration_that_passes_it(tmp_path):
     assert torch.load(resumed, weights_only=False)["iter"] == 2
 
 
-def test_sigterm_saves_a_checkpoint(tmp_path, monkeypatch):
-    """A SIGTERM during training (a scheduler's pre-emption) saves like Ctrl-C, the handler is
-    restored, and that checkpoint resumes."""
+def _signal_during(monkeypatch, run, iteration, step, times=1):
+    """Send SIGTERM `times` from inside env.step number `step` of `iteration` (6 steps each); returns
+    a dict that gets the bytes of model_0.pt as they were at that moment."""
     import os
     import signal
 
-    from gimwarp.runner import GIMRunner
+    from gimwarp.env import Go2Env
 
-    learn = GIMRunner.learn
+    seen = {"steps": 0}
+    env_step = Go2Env.step
 
-    def learn_then_terminated(self, num_learning_iterations, **kw):
-        learn(self, num_learning_iterations=1, **kw)
-        os.kill(os.getpid(), signal.SIGTERM)
+    def step_and_signal(self, actions):
+        out = env_step(self, actions)
+        seen["steps"] += 1
+        if seen["steps"] == 6 * iteration + step:
+            seen["model_0"] = (run / "model_0.pt").read_bytes()
+            for _ in range(times):
+                os.kill(os.getpid(), signal.SIGTERM)
+        return out
 
-    monkeypatch.setattr(GIMRunner, "learn", learn_then_terminated)
+    monkeypatch.setattr(Go2Env, "step", step_and_signal)
+    return seen
+
+
+def test_a_signal_mid_iteration_stops_after_it_with_a_clean_checkpoint(tmp_path, monkeypatch):
+    """SIGTERM (a scheduler's pre-emption; Ctrl-C alike) in the middle of iteration 1 lets that
+    iteration finish, saves it as model_1.pt, leaves model_0.pt as it was, restores the handlers,
+    and the checkpoint resumes at iteration 2."""
+    import signal
+
+    run = tmp_path / "gimloco" / "run"
+    seen = _signal_during(monkeypatch, run, iteration=1, step=3)
     with pytest.raises(KeyboardInterrupt):
         train.main(_args(tmp_path, max_iterations=50))
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
-    path = tmp_path / "gimloco" / "run" / "model_0.pt"  # after iteration 0, as a time limit saves
-    assert torch.load(path, weights_only=False)["iter"] == 0
-    monkeypatch.setattr(GIMRunner, "learn", learn)
-    assert torch.load(train.main(_args(tmp_path / "c", resume=str(path))), weights_only=False)["iter"] == 2
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert (run / "model_0.pt").read_bytes() == seen["model_0"]
+    assert sorted(p.name for p in run.glob("model_*.pt")) == ["model_0.pt", "model_1.pt"]
+    ckpt = torch.load(run / "model_1.pt", weights_only=False)
+    assert ckpt["iter"] == 1 and seen["steps"] == 12  # the whole of iteration 1, nothing after
+    monkeypatch.undo()
+    resumed = train.main(_args(tmp_path / "c", max_iterations=1, resume=str(run / "model_1.pt")))
+    assert torch.load(resumed, weights_only=False)["iter"] == 2
+
+
+def test_a_second_signal_stops_at_once_without_a_checkpoint(tmp_path, monkeypatch):
+    run = tmp_path / "gimloco" / "run"
+    seen = _signal_during(monkeypatch, run, iteration=1, step=3, times=2)
+    with pytest.raises(KeyboardInterrupt, match="again"):
+        train.main(_args(tmp_path, max_iterations=50))
+    assert seen["steps"] == 9
+    assert sorted(p.name for p in run.glob("*.pt")) == ["model_0.pt"]  # no temporary file either
+    assert (run / "model_0.pt").read_bytes() == seen["model_0"]
+
+
+def test_no_iteration_no_checkpoint(tmp_path):
+    """Zero iterations write nothing: an untrained or merely reloaded state is no completed iteration."""
+    train.main(_args(tmp_path / "a", max_iterations=0))
+    assert not list((tmp_path / "a").rglob("*.pt"))
+    part = train.main(_args(tmp_path / "b", max_iterations=1))
+    train.main(_args(tmp_path / "b", max_iterations=0, resume=part, log_dir=None, run_name=""))
+    assert sorted(p.name for p in (tmp_path / "b" / "gimloco" / "run").glob("*.pt")) == ["model_0.pt"]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "flag"),
+    [({"num_envs": 16}, "--num-envs"), ({"variant": "himloco"}, "--variant"), ({"seed": 2}, "--seed")],
+)
+def test_a_resume_refuses_run_flags_that_differ_from_its_checkpoint(tmp_path, kwargs, flag):
+    part = train.main(_args(tmp_path, max_iterations=1))
+    with pytest.raises(ValueError, match=f"{flag}.*checkpoint's"):
+        train.main(_args(tmp_path / "c", resume=part, **kwargs))
+
+
+def test_atomic_writes_leave_usual_permissions_and_no_temporary_file(tmp_path):
+    import os
+    import stat
+
+    from gimwarp.config_io import atomic_write, atomic_write_text
+
+    mask = os.umask(0o022)
+    try:
+        atomic_write_text(str(tmp_path / "a.json"), "{}")
+        assert stat.S_IMODE(os.stat(tmp_path / "a.json").st_mode) == 0o644
+
+        def broken(f):
+            f.write(b"half")
+            raise RuntimeError("disk full")
+
+        with pytest.raises(RuntimeError):
+            atomic_write(str(tmp_path / "a.json"), broken)
+    finally:
+        os.umask(mask)
+    assert (tmp_path / "a.json").read_text() == "{}"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json"]
 
 
 @pytest.mark.parametrize(
