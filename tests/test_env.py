@@ -296,9 +296,13 @@ def test_curriculum_state_restarts_every_env_at_its_saved_level(device):
     state["lin_x_range"] = np.array([-1.4, 1.4], dtype=np.float32)
     state["iteration"] = np.array([7], dtype=np.int32)
     state["last_increase"] = np.array([3], dtype=np.int32)
+    state["step_count"] = np.array([40], dtype=np.int32)
     env.load_curriculum_state_dict(state)
     for k, v in state.items():
-        np.testing.assert_array_equal(getattr(env, k).numpy(), v, err_msg=k)
+        if k != "step_count":
+            np.testing.assert_array_equal(getattr(env, k).numpy(), v, err_msg=k)
+    # the draw counter goes on from the saved one (the fresh start takes one count of it)
+    np.testing.assert_array_equal(env.step_count.numpy(), [41])
     # Every env stands on the tile of its level (row) and terrain type (column), at rest.
     origins = env.scene.tile_origins[state["terrain_level"], env.terrain_type.numpy()]
     np.testing.assert_allclose(env.env_origin.numpy(), origins, atol=1e-5)

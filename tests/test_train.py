@@ -149,10 +149,10 @@ def test_a_signal_mid_iteration_stops_after_it_with_a_clean_checkpoint(tmp_path,
 
     run = tmp_path / "gimloco" / "run"
     seen = _signal_during(monkeypatch, run, iteration=1, step=3)
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     with pytest.raises(KeyboardInterrupt):
         train.main(_args(tmp_path, max_iterations=50))
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert {s: signal.getsignal(s) for s in handlers} == handlers
     assert (run / "model_0.pt").read_bytes() == seen["model_0"]
     assert sorted(p.name for p in run.glob("model_*.pt")) == ["model_0.pt", "model_1.pt"]
     ckpt = torch.load(run / "model_1.pt", weights_only=False)
