@@ -193,12 +193,34 @@ def export_checkpoint(checkpoint: str, out_dir: str | None = None) -> list[str]:
         # any batch: one robot on board, many envs in an evaluation
         dynamic_axes={name: {0: "batch"} for name in (*onnx_model.input_names, *onnx_model.output_names)},
     )
+    info = deployment_info(cfg, rcfg)
+    _add_onnx_metadata(tmp, info)
     os.replace(tmp, onnx_path)
     scripted = torch.jit.script(actor.as_jit())
     scripted.save(jit_path + ".tmp")
     os.replace(jit_path + ".tmp", jit_path)
-    atomic_write_text(info_path, json.dumps(deployment_info(cfg, rcfg), indent=1))
+    atomic_write_text(info_path, json.dumps(info, indent=1))
     return [onnx_path, jit_path, info_path]
+
+
+def _add_onnx_metadata(path: str, info: dict) -> None:
+    """The input layout and the joint order inside policy.onnx itself (onnxruntime's
+    custom_metadata_map), for a policy.onnx that travels without its gim.json."""
+    import onnx
+
+    model = onnx.load(path)
+    fields = {
+        "gimwarp.variant": info["variant"],
+        "gimwarp.input_layout": json.dumps(info["input_layout"]),
+        "gimwarp.output": info["output"],
+        "gimwarp.joint_order": json.dumps(info["joint_order"]),
+        "gimwarp.policy_dt": str(info["policy_dt"]),
+        "gimwarp.deployment": "gim.json beside this file: observation scales, GIM matrices, PD gains",
+    }
+    for key, value in fields.items():
+        prop = model.metadata_props.add()
+        prop.key, prop.value = key, value
+    onnx.save(model, path)
 
 
 @dataclasses.dataclass

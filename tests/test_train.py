@@ -255,6 +255,10 @@ def test_exported_onnx_matches_the_actor(tmp_path, variant):
     session = ort.InferenceSession(onnx_path)
     got = session.run(None, {session.get_inputs()[0].name: x.numpy()})[0]
     np.testing.assert_allclose(got, expected, atol=1e-5, rtol=1e-5)
+    meta = session.get_modelmeta().custom_metadata_map  # the layout travels inside the file too
+    assert json.loads(meta["gimwarp.input_layout"]) == info["input_layout"]
+    assert json.loads(meta["gimwarp.joint_order"]) == info["joint_order"]
+    assert meta["gimwarp.variant"] == variant
     scripted = torch.jit.load(jit_path)
     np.testing.assert_allclose(scripted(x).detach().numpy(), expected, atol=1e-5, rtol=1e-5)
     # ... and both equal the trained actor's deterministic action on the same observation groups
