@@ -10,11 +10,17 @@ For each num_envs it builds the env on the curriculum grid and prints:
 - the per-step split, timed in place with CUDA events around the env's two graphs: physics (PD
   kernel + mujoco_warp.step x decimation) and the project's other kernels (state, rewards, resets,
   commands, observations, GIM); and the torch side (random actions and the clamped copy into the
-  env's action buffer), timed alone;
-- the raw ceiling is replayed on the env's own states (interleaved with env steps), so that both
-  see the same contact load; on a state where robots lie on the ground it would be far slower.
-- start-up: terrain build, model build, and the first step (JIT compilation + graph capture), with
-  a cold and with a warm Warp kernel cache (each in a fresh process).
+  env's action buffer), timed alone; the rest of the wall-clock step (the gap between graph
+  launches, the episode log every log_interval steps) is printed as the remainder;
+- the raw ceiling is replayed on the env's own states (interleaved with env steps, which reset the
+  robots it lets fall), so that both see robots standing on the same terrain; on a state where
+  robots lie on the ground it would be far slower. It is MuJoCo Warp's own collision of every geom
+  (no guard, no project collision), so its contact set differs from the env's: both counts are
+  printed. Each raw replay is timed by CUDA events around its graph (no launch gap counted), the
+  env by the wall clock over pipelined steps: the share of raw is the stricter for it;
+- start-up: terrain build, model build, and the first steps (JIT compilation, then the graph
+  capture), with a cold and with a warm cache (each in a fresh process): Warp's kernel cache and
+  the CUDA driver's JIT cache both start empty for the cold one (the OS file cache is not cleared).
 """
 
 from __future__ import annotations
@@ -203,6 +209,8 @@ def measure(
         full_step()
     # 1. The env step as a user runs it: wall clock over `steps` steps.
     env_step = _time(full_step, steps, dev)
+    env_contacts = float(env.d.nacon.numpy()[0]) / num_envs  # the env's own load, before any raw step
+    env_rows = env.d.nefc.numpy()
     # 2. The same steps split in place: physics graph vs the rest (CUDA events), torch alone.
     if dev.is_cuda:
         env.stage_timer = StageTimer(steps, dev)
@@ -248,6 +256,7 @@ def measure(
                 raw_fn()
                 raw_total += time.perf_counter() - t
         raw_step = raw_total / steps
+        raw_contacts = float(env.d.nacon.numpy()[0]) / num_envs  # the last raw replay's
     return {
         "num_envs": num_envs,
         "env_steps_per_s": num_envs / env_step,
@@ -259,12 +268,14 @@ def measure(
         "ms_physics": 1e3 * physics,
         "ms_kernels": 1e3 * kernels,
         "ms_torch": 1e3 * torch_time,
+        "ms_remainder": 1e3 * (env_step - physics - kernels - torch_time),
         "s_terrain": env.startup_seconds["terrain"],
         "s_build": build,
         "s_first_step": first_step,
-        "contacts_per_env": float(env.d.nacon.numpy()[0]) / num_envs,
-        "constraint_rows_per_env": float(env.d.nefc.numpy().mean()),
-        "max_constraint_rows": int(env.d.nefc.numpy().max()),
+        "contacts_per_env": env_contacts,
+        "raw_contacts_per_env": raw_contacts,
+        "constraint_rows_per_env": float(env_rows.mean()),
+        "max_constraint_rows": int(env_rows.max()),
         "nconmax": env.cfg.sim.nconmax,
         "njmax": env.cfg.sim.njmax,
     }
@@ -284,7 +295,8 @@ def _startup_subprocess(
         "t2 = time.perf_counter()\n"
         "print('STARTUP' + json.dumps({**env.startup_seconds, 'total': t2 - t0, 'first_step': t2 - t1}))\n"
     )
-    env = {**os.environ, "WARP_CACHE_PATH": cache}
+    # Warp's kernel cache and the CUDA driver's JIT cache (PTX compiled for the card) both in `cache`
+    env = {**os.environ, "WARP_CACHE_PATH": cache, "CUDA_CACHE_PATH": os.path.join(cache, "cuda")}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     line = next(x for x in out.stdout.splitlines() if x.startswith("STARTUP"))
     return json.loads(line[len("STARTUP") :])
@@ -322,10 +334,12 @@ def main(cfg: BenchConfig) -> list[dict]:
             f"{row['raw_env_steps_per_s']:>12,.0f} env steps/s "
             f"({row['raw_physics_steps_per_s']:,.0f} physics steps/s)   env/raw {row['share_of_raw']:.2f}\n"
             f"{'':16}per env step {row['ms_env_step']:.3f} ms: physics {row['ms_physics']:.3f} + "
-            f"project kernels {row['ms_kernels']:.3f} (in place) + torch {row['ms_torch']:.3f} (alone); "
+            f"project kernels {row['ms_kernels']:.3f} (in place) + torch {row['ms_torch']:.3f} (alone) "
+            f"+ remainder {row['ms_remainder']:.3f}; "
             f"raw mujoco_warp.step x decimation {row['ms_raw_physics']:.3f}\n"
             f"{'':16}build {row['s_build']:.1f} s (terrain {row['s_terrain']:.1f} s), "
-            f"first step {row['s_first_step']:.1f} s, contacts per env {row['contacts_per_env']:.1f} "
+            f"first steps {row['s_first_step']:.1f} s, contacts per env {row['contacts_per_env']:.1f} "
+            f"(raw {row['raw_contacts_per_env']:.1f}) "
             f"(nconmax {row['nconmax']}), constraint rows per env {row['constraint_rows_per_env']:.1f}, "
             f"max {row['max_constraint_rows']} (njmax {row['njmax']})",
             flush=True,
@@ -339,10 +353,10 @@ def main(cfg: BenchConfig) -> list[dict]:
         result["startup"] = {"num_envs": n, "cold": cold, "warm": warm}
         for name, s in (("cold", cold), ("warm", warm)):
             print(
-                f"start-up ({name} kernel cache, num_envs {n}): {s['total']:.1f} s = imports + terrain "
-                f"{s['terrain']:.1f} s + model {s['model']:.1f} s + parallel compile "
+                f"start-up ({name} Warp and CUDA caches, num_envs {n}): {s['total']:.1f} s = imports + "
+                f"terrain {s['terrain']:.1f} s + model {s['model']:.1f} s + parallel compile "
                 f"{s.get('precompile', 0.0):.1f} s ({s.get('precompile_modules', 0)} modules, workers "
-                f"{cfg.compile_workers or 'default'}) + first step (JIT, capture) {s['first_step']:.1f} s"
+                f"{cfg.compile_workers or 'default'}) + first steps (JIT, capture) {s['first_step']:.1f} s"
             )
     if cfg.json_out:
         with open(cfg.json_out, "w") as f:

@@ -6,7 +6,10 @@
 For each variant: the same env (num_envs, 24 steps per env), rsl-rl PPO through gimwarp's GIMPPO,
 one untimed warm-up iteration (JIT, graph capture, cuDNN autotuning), then `iterations` timed
 ones. Collection = policy inference + env steps + storage; learning = returns + PPO epochs (+ the
-estimator step per minibatch). Both are synchronised on the device before the clock is read.
+estimator step per minibatch), the split of rsl-rl's runner. Both are synchronised on the device
+before the clock is read. End to end = num_envs x steps / (collection + learning), issue 6's
+figure; the training loop's logger (a few tensor ops per step, one read per iteration) and its
+checkpoints are not in it.
 """
 
 from __future__ import annotations
@@ -80,9 +83,10 @@ def measure_variant(variant: str, cfg: BenchLearningConfig) -> dict:
                 actions = alg.act(obs)
                 obs, rewards, dones, extras = env.step(actions)
                 alg.process_env_step(obs, rewards, dones, extras)
-            alg.compute_returns(obs)
         _sync(device)
         t1 = time.perf_counter()
+        with torch.inference_mode():
+            alg.compute_returns(obs)
         alg.update()
         _sync(device)
         t2 = time.perf_counter()

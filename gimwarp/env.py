@@ -497,6 +497,10 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
         return self.obs, self._reward_t, self._done_t, self.extras
 
     def compile(self) -> None:
-        """Compile every kernel (and capture the step graph on CUDA) without advancing the envs' clocks
-        meaningfully: one step with zero actions. Used to measure start-up separately from stepping."""
-        self.step(torch.zeros((self.num_envs, self.num_actions), device=self.device))
+        """Compile every kernel, and on CUDA capture the step graphs, without advancing the envs'
+        clocks meaningfully: zero-action steps, one eager step (which loads every module) and on
+        CUDA with graphs a second one (the capture). Used to measure start-up apart from stepping."""
+        zero = torch.zeros((self.num_envs, self.num_actions), device=self.device)
+        self.step(zero)
+        if self.wp_device.is_cuda and self.use_graph and self.graphs is None:
+            self.step(zero)

@@ -4,6 +4,7 @@ figures themselves are GPU measurements in NOTES.md; nothing here is timed again
 import json
 import math
 
+import numpy as np
 import pytest
 
 
@@ -32,8 +33,28 @@ def test_env_bench_reports_every_column(tmp_path):
     assert row["raw_physics_steps_per_s"] == pytest.approx(4 * row["raw_env_steps_per_s"])  # decimation 4
     assert row["share_of_raw"] == pytest.approx(row["env_steps_per_s"] / row["raw_env_steps_per_s"])
     assert 0.0 < row["contacts_per_env"] <= 24.0  # robots on the ground, within sim.nconmax
+    assert 0.0 < row["raw_contacts_per_env"] <= 24.0  # the ceiling's own collision, counted apart
+    # the remainder closes the sum: the wall-clock step = the stages + what lies between them
+    parts = row["ms_physics"] + row["ms_kernels"] + row["ms_torch"] + row["ms_remainder"]
+    assert parts == pytest.approx(row["ms_env_step"])
     assert row["njmax"] == 80 and 0 < row["max_constraint_rows"] <= 80
     assert json.loads(out.read_text())["rows"][0]["num_envs"] == 8
+
+
+def test_raw_ceiling_runs_the_envs_solver_settings():
+    """The raw-physics ceiling's model (MuJoCo Warp's collision of every geom) differs from the env's
+    in collision alone: same time step, solver, iterations and buffer sizes."""
+    from gimwarp import bench
+    from gimwarp.env import Go2Env
+
+    env = Go2Env(bench.env_config(4, "grid", resolution=0.1, njmax=80), device="cpu")
+    raw = env.put_physics_model(mujoco_warp_collision=True)
+    for name in ("timestep", "tolerance", "solver", "iterations", "ls_iterations", "cone", "integrator"):
+        a, b = getattr(raw.opt, name), getattr(env.m.opt, name)
+        a, b = (x.numpy() if hasattr(x, "numpy") else x for x in (a, b))
+        np.testing.assert_array_equal(a, b, err_msg=name)
+    for name in ("geom_friction", "body_mass", "body_ipos"):  # the same randomised robots
+        np.testing.assert_array_equal(getattr(raw, name).numpy(), getattr(env.m, name).numpy(), err_msg=name)
 
 
 def test_env_bench_config_builds_the_requested_scene():
