@@ -280,9 +280,10 @@ class TerminationConfig:
     max_tilt: float = 1.0
     """Terminate when the base tilts more than this (rad) from upright."""
     min_base_height: float = 0.1
-    """Terminate when the base centre is lower than this above the terrain under it (m; the mean
-    of the 187-point height scan, as the base-height reward): lying on the ground, or off the edge
-    of the heightfield."""
+    """Terminate when the base centre is lower than this above the terrain under it (m; the lower of
+    the point under the base and the 187-point scan's mean, so that neither a riser under the base
+    nor the treads ahead at the foot of a flight end an upright robot's episode): lying on the
+    ground, or off the edge of the heightfield."""
     diverged_speed: float = 100.0
     """A generalised velocity entry above this (rad/s for the base's rotation and the joints, m/s
     for the base's translation) marks the env's state as diverged (exploding contacts), as NaN/inf

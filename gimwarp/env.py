@@ -265,6 +265,7 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
             self.base_contact,
             self.projected_gravity,
             self.base_pos,
+            self.terrain_height,
             self.terrain_mean,
             self.diverged,
             self.episode_step,

@@ -127,6 +127,7 @@ def _check_terminations(
     projected_gravity: wp.array(dtype=wp.vec3),
     base_pos: wp.array(dtype=wp.vec3),
     terrain_height: wp.array(dtype=float),
+    terrain_mean: wp.array(dtype=float),
     diverged: wp.array(dtype=int),
     # out
     episode_step_out: wp.array(dtype=int),
@@ -153,7 +154,10 @@ def _check_terminations(
     fell = projected_gravity[worldid][2] > -cos_max_tilt
     if terminate_on_base_contact and base_contact[worldid] != 0:
         fell = True
-    if base_pos[worldid][2] - terrain_height[worldid] < min_base_height:
+    # The lower of the two grounds: the point under the base reads the upper tread as the base
+    # passes a riser; the scan's mean, at the foot of a flight, is raised by the treads ahead.
+    ground = wp.min(terrain_height[worldid], terrain_mean[worldid])
+    if base_pos[worldid][2] - ground < min_base_height:
         fell = True  # sunk into the ground or walked off the edge of the heightfield
     terminated = fell or bad or lost
     timed_out = (steps >= max_episode_steps) and not terminated
@@ -294,6 +298,7 @@ def check_terminations(
     projected_gravity: wp.array,
     base_pos: wp.array,
     terrain_height: wp.array,
+    terrain_mean: wp.array,
     diverged: wp.array,
     episode_step_out: wp.array,
     overflow_out: wp.array,
@@ -315,8 +320,9 @@ def check_terminations(
         contact buffer ran full): counted once, not reset.
       base_contact, diverged: (nworld,) int flags from kernels.state.
       projected_gravity: (nworld,) vec3. base_pos: (nworld,) vec3.
-      terrain_height: (nworld,) the ground under the base, world z (the env passes the height
-        scan's mean).
+      terrain_height, terrain_mean: (nworld,) world z of the terrain at the point under the base
+        and the mean of the height scan (observations.terrain_heights); the base height is
+        measured from the lower of the two.
       episode_step_out: (nworld,) int, incremented.
       overflow_out: (nworld,) MuJoCo Warp's sticky overflow bitmask, cleared after reading.
       done_out, time_out_out, terminated_out: (nworld,) int.
@@ -336,6 +342,7 @@ def check_terminations(
             projected_gravity,
             base_pos,
             terrain_height,
+            terrain_mean,
             diverged,
         ],
         outputs=[episode_step_out, overflow_out, done_out, time_out_out, terminated_out, counters_out],

@@ -41,6 +41,11 @@ CASES = [
     ("low_base", {"clearance": 0.9 * MIN_HEIGHT}),
     ("base_just_high_enough", {"clearance": 1.1 * MIN_HEIGHT}),
     ("below_terrain", {"clearance": -0.05}),
+    # at the foot of a flight: the scan's mean raised by the treads ahead, the point under the base right
+    ("stair_foot", {"mean_offset": 0.25}),
+    # over a riser: the point under the base on the upper tread, the mean right
+    ("over_riser", {"clearance": 0.05, "mean_offset": -0.25}),
+    ("low_on_both", {"clearance": 0.9 * MIN_HEIGHT, "mean_offset": 0.01}),
     ("diverged", {"diverged": 1}),
     ("fatal_overflow", {"overflow": int(mjw.OverflowType.NEFC)}),
     ("fatal_overflow_hfield", {"overflow": int(mjw.OverflowType.HFIELD)}),
@@ -57,6 +62,7 @@ TERMINATED = {
     "base_contact",
     "low_base",
     "below_terrain",
+    "low_on_both",
     "diverged",
     "fatal_overflow",
     "fatal_overflow_hfield",
@@ -73,6 +79,7 @@ def _termination_inputs(rng):
         "projected_gravity": np.zeros((n, 3), F32),
         "base_pos": np.zeros((n, 3), F32),
         "terrain_height": rng.uniform(-1, 2, n).astype(F32),
+        "terrain_mean": np.zeros(n, F32),
         "diverged": np.zeros(n, np.int32),
         "episode_step": rng.integers(0, MAX_STEPS // 2, n).astype(np.int32),
         "overflow": np.zeros(n, np.int32),
@@ -82,6 +89,7 @@ def _termination_inputs(rng):
         yaw = rng.uniform(-np.pi, np.pi)
         x["projected_gravity"][w] = [np.sin(tilt) * np.cos(yaw), np.sin(tilt) * np.sin(yaw), -np.cos(tilt)]
         x["base_pos"][w] = [*rng.uniform(-5, 5, 2), x["terrain_height"][w] + c.get("clearance", 0.3)]
+        x["terrain_mean"][w] = x["terrain_height"][w] + c.get("mean_offset", 0.0)
         for k in ("base_contact", "diverged", "overflow", "episode_step"):
             if k in c:
                 x[k][w] = c[k]
@@ -107,6 +115,7 @@ def _check(x, counters, terminate_on_base_contact=True):
         a["projected_gravity"],
         a["base_pos"],
         a["terrain_height"],
+        a["terrain_mean"],
         a["diverged"],
         a["episode_step"],
         a["overflow"],
