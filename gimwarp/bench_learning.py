@@ -45,7 +45,7 @@ class BenchLearningConfig:
     cuda_graph: bool = False
     """Replay each minibatch step of the sync-free update as a CUDA graph (ppo.cuda_graph)."""
     tf32: bool = False
-    """TF32 tensor cores for float32 matmuls (TrainConfig.tf32_matmul)."""
+    """TF32 tensor cores for float32 matmuls and cuDNN convolutions alike (TrainConfig.tf32_matmul)."""
     json_out: str | None = None
     """Also write the table as JSON."""
 

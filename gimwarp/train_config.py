@@ -132,10 +132,11 @@ class TrainConfig:
     logger: str = "tensorboard"
     """rsl-rl writer: "tensorboard" (or "wandb" / "neptune" if installed)."""
     tf32_matmul: bool = False
-    """Let CUDA float32 matmuls (the MLPs' linear layers) run on TF32 tensor cores: 10-bit mantissa
-    inputs, float32 accumulation; torch's default is off (its cuDNN convolutions already default to
-    TF32). Process-wide, set when training starts; no effect on the CPU. Off until its effect on
-    learning time is measured (gimwarp.bench_learning --tf32)."""
+    """Let CUDA float32 matmuls (the MLPs' linear layers) and cuDNN convolutions (the TCN's) run on
+    TF32 tensor cores: 10-bit mantissa inputs, float32 accumulation. Off: both in full float32
+    (torch's own default runs convolutions in TF32 but matmuls not, which would favour the TCN
+    variant in Table IV). Process-wide, set when training starts; no effect on the CPU. Off until
+    its effect on learning is measured (gimwarp.bench_learning --tf32)."""
 
     def validate(self) -> None:
         """`validate_train(self)`; config_io.apply_overrides calls it on its result."""
@@ -143,8 +144,10 @@ class TrainConfig:
 
 
 def set_tf32(enabled: bool) -> None:
-    """TrainConfig.tf32_matmul: TF32 tensor cores for CUDA float32 matmuls, or torch's default."""
+    """TrainConfig.tf32_matmul: TF32 tensor cores for CUDA float32 matmuls and cuDNN convolutions
+    alike, or full float32 for both."""
     torch.backends.cuda.matmul.allow_tf32 = bool(enabled)
+    torch.backends.cudnn.allow_tf32 = bool(enabled)
 
 
 def _fail(name: str, value, allowed: str) -> ValueError:

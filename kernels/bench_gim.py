@@ -194,6 +194,9 @@ class BenchGIMConfig:
     """GIM window T."""
     physics_mjcf: str | None = None
     """Also time raw mujoco_warp.step of this MJCF (e.g. assets/go2/go2.xml) per num_envs."""
+    tf32: bool = False
+    """TF32 tensor cores for the encoders' matmuls and the TCN's convolutions alike; off: float32
+    for both (torch's default would give the convolutions alone TF32, favouring the TCN)."""
     compare_previous: bool = True
     """Also time the other window kernels: the generic one (runtime dim and window), the unrolled
     one storing each state from its own thread (the default before the tiled store), and the tiled
@@ -205,10 +208,12 @@ def main(args: BenchGIMConfig) -> None:
         raise ValueError(f"--device {args.device!r} is invalid: allowed cpu, cuda")
     wp.config.quiet = True
     wp.init()
+    torch.backends.cuda.matmul.allow_tf32 = args.tf32
+    torch.backends.cudnn.allow_tf32 = args.tf32
     device = wp.get_device("cuda:0" if args.device == "cuda" else "cpu")
     tdev = wp.device_to_torch(device)
     name = torch.cuda.get_device_name(tdev) if device.is_cuda else (platform.processor() or "cpu")
-    print(f"device: {device} ({name}); warp {wp.__version__}; torch {torch.__version__}")
+    print(f"device: {device} ({name}); warp {wp.__version__}; torch {torch.__version__}; TF32 {args.tf32}")
     print(f"GIM: {NUM_CHANNELS} channels, dim {args.dim}, window {args.window}")
     # Bytes the direct ring form must move per (env, channel) per step (see kernels/gim_update.py).
     bytes_per = 4 * args.window + 4 * args.dim + 8

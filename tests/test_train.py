@@ -300,14 +300,14 @@ def test_the_callers_commit_names_the_run(monkeypatch):
 def test_tf32_switch_sets_torch_matmul_precision():
     from gimwarp.train_config import set_tf32
 
-    before = torch.backends.cuda.matmul.allow_tf32
+    before = torch.backends.cuda.matmul.allow_tf32, torch.backends.cudnn.allow_tf32
     try:
         set_tf32(True)
-        assert torch.backends.cuda.matmul.allow_tf32
-        set_tf32(False)
-        assert not torch.backends.cuda.matmul.allow_tf32
+        assert torch.backends.cuda.matmul.allow_tf32 and torch.backends.cudnn.allow_tf32
+        set_tf32(False)  # the convolutions too: torch's default would leave them on TF32
+        assert not torch.backends.cuda.matmul.allow_tf32 and not torch.backends.cudnn.allow_tf32
     finally:
-        torch.backends.cuda.matmul.allow_tf32 = before
+        torch.backends.cuda.matmul.allow_tf32, torch.backends.cudnn.allow_tf32 = before
 
 
 def test_resume_keeps_an_overridden_history_length(tmp_path):
