@@ -114,6 +114,17 @@ def check_resume_flags(args: TrainArgs, cfg: TrainConfig) -> None:
             )
 
 
+_COUNT_MINIMA = {"num_envs": 1, "max_iterations": 0, "num_steps_per_env": 1, "save_interval": 1}
+
+
+def _check_counts(args: TrainArgs) -> None:
+    """The integer flags that are given, each at least its minimum (a new run and a --resume)."""
+    for name, low in _COUNT_MINIMA.items():
+        v = getattr(args, name)
+        if v is not None and v < low:
+            raise _fail(name, v, f">= {low}")
+
+
 def build_config(args: TrainArgs, on_gpu: bool) -> TrainConfig:
     """The TrainConfig of these arguments (validated, before any device work)."""
     args = dataclasses.replace(args, **{k: v for k, v in _RUN_DEFAULTS.items() if getattr(args, k) is None})
@@ -121,14 +132,7 @@ def build_config(args: TrainArgs, on_gpu: bool) -> TrainConfig:
         raise _fail("variant", args.variant, ", ".join(VARIANTS))
     if args.terrain not in ("grid", "flat"):
         raise _fail("terrain", args.terrain, "grid, flat")
-    for name in ("num_envs", "max_iterations"):
-        v = getattr(args, name)
-        if v is not None and v < (0 if name == "max_iterations" else 1):
-            raise _fail(name, v, ">= 1" if name == "num_envs" else ">= 0")
-    if args.num_steps_per_env < 1:
-        raise _fail("num_steps_per_env", args.num_steps_per_env, ">= 1")
-    if args.save_interval < 1:
-        raise _fail("save_interval", args.save_interval, ">= 1")
+    _check_counts(args)
     cfg = TrainConfig(
         variant=args.variant, num_steps_per_env=args.num_steps_per_env, save_interval=args.save_interval
     )
@@ -214,14 +218,11 @@ def setup(args: TrainArgs):
         saved = torch.load(args.resume, weights_only=False, map_location="cpu")
         cfg, resumed_iter = from_dict(TrainConfig, saved["config"]), saved["iter"]
         del saved
+        _check_counts(args)
         check_resume_flags(args, cfg)
         if args.save_interval is not None:
-            if args.save_interval < 1:
-                raise _fail("save_interval", args.save_interval, ">= 1")
             cfg = dataclasses.replace(cfg, save_interval=args.save_interval)
         if args.max_iterations is not None:
-            if args.max_iterations < 0:
-                raise _fail("max_iterations", args.max_iterations, ">= 0")
             cfg = dataclasses.replace(cfg, max_iterations=args.max_iterations)
         cfg = apply_overrides(cfg, args.overrides)
         # Validation only: the saved config is resolved already, and apply_variant's defaults (the

@@ -201,6 +201,20 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
             self.diverged,
         )
 
+    def _sample_terrain(self):
+        """The height scan, the point under each base and the scan's mean, at the bases as they are:
+        after physics for the rewards and terminations, after the resets for the observations
+        (where only the reset robots moved; the mean is then kept in step with the scan)."""
+        observations.terrain_heights(
+            self.hfield,
+            self.scan_offsets,
+            self.base_pos,
+            self.heading,
+            self.scan_heights,
+            self.terrain_height,
+            self.terrain_mean,
+        )
+
     def _rewards_and_terminations(self):
         cfg, d = self.cfg, self.d
         self._robot_state()
@@ -214,15 +228,7 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
             self.base_contact,
             self.leg_contact,
         )
-        observations.terrain_heights(
-            self.hfield,
-            self.scan_offsets,
-            self.base_pos,
-            self.heading,
-            self.scan_heights,
-            self.terrain_height,
-            self.terrain_mean,
-        )
+        self._sample_terrain()
         r = cfg.rewards
         rewards.compute_rewards(
             self.reward_scales,
@@ -395,14 +401,7 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
     def _observe(self):
         cfg = self.cfg
         self._commands_and_disturbances()
-        observations.terrain_heights(
-            self.hfield,
-            self.scan_offsets,
-            self.base_pos,
-            self.heading,
-            self.scan_heights,
-            self.terrain_height,
-        )
+        self._sample_terrain()
         observations.observations(
             cfg.seed,
             self.step_count,

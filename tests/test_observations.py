@@ -364,25 +364,22 @@ def test_terrain_heights_base_only(terrain, device):
     """With no offsets only the height under the base is written; a scan mean is then refused."""
     grid, mjm = terrain
     base_pos = np.array([[3.3, 4.1, 0.4], [12.2, 20.7, 0.4], [-0.5, 30.0, 0.4]], F32)  # last: off the field
+
+    def base_only(under, *mean):
+        terrain_heights(
+            _hfield(mjm),
+            wp.zeros(0, dtype=wp.vec2),
+            wp.array(base_pos, dtype=wp.vec3),
+            wp.zeros(3, dtype=float),
+            wp.zeros((3, 0), dtype=float),
+            under,
+            *mean,
+        )
+
     with wp.ScopedDevice(device):
         under = wp.zeros(3, dtype=float)
-        terrain_heights(
-            _hfield(mjm),
-            wp.zeros(0, dtype=wp.vec2),
-            wp.array(base_pos, dtype=wp.vec3),
-            wp.zeros(3, dtype=float),
-            wp.zeros((3, 0), dtype=float),
-            under,
-        )
-    ref = grid.height_at(base_pos[:, 0].astype(np.float64), base_pos[:, 1].astype(np.float64))
-    np.testing.assert_allclose(under.numpy(), ref, atol=1e-5)
-    with wp.ScopedDevice(device), pytest.raises(ValueError, match="scan_mean_out"):
-        terrain_heights(
-            _hfield(mjm),
-            wp.zeros(0, dtype=wp.vec2),
-            wp.array(base_pos, dtype=wp.vec3),
-            wp.zeros(3, dtype=float),
-            wp.zeros((3, 0), dtype=float),
-            under,
-            wp.zeros(3, dtype=float),
-        )
+        base_only(under)
+        ref = grid.height_at(base_pos[:, 0].astype(np.float64), base_pos[:, 1].astype(np.float64))
+        np.testing.assert_allclose(under.numpy(), ref, atol=1e-5)
+        with pytest.raises(ValueError, match="scan_mean_out"):
+            base_only(under, wp.zeros(3, dtype=float))
