@@ -139,8 +139,18 @@ def build_config(args: TrainArgs, on_gpu: bool) -> TrainConfig:
     num_envs = args.num_envs or (4096 if on_gpu else 32)
     cfg = replace(cfg, **{"env.num_envs": num_envs, "env.seed": args.seed, "env.terrain.kind": args.terrain})
     if not on_gpu and args.num_envs is None:
-        # A CPU run that finishes in minutes: a 4 x 5 grid of smaller tiles.
-        grid = dataclasses.replace(cfg.env.terrain.grid, rows=4, cols=5, border=5.0, tile_size=(6.0, 6.0))
+        # A CPU run that finishes in minutes: a 4 x 6 grid of smaller tiles, one column per terrain
+        # type (the published shares need 20 columns to give every type one).
+        grid = cfg.env.terrain.grid
+        types = [t for t, share in grid.proportions.items() if share > 0]
+        grid = dataclasses.replace(
+            grid,
+            rows=4,
+            cols=len(types),
+            border=5.0,
+            tile_size=(6.0, 6.0),
+            proportions={t: 1.0 / len(types) for t in types},
+        )
         cfg = replace(cfg, **{"env.terrain.grid": grid})
     cfg = dataclasses.replace(
         cfg,
@@ -290,20 +300,32 @@ def main(args: TrainArgs) -> str:
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
-    if runner.stop_signal is not None:
-        path = runner.checkpoint_path()
-        if rank == 0:
-            print(f"Interrupted: saved {path}; continue with --resume {path}", file=sys.stderr)
-        raise KeyboardInterrupt(f"signal {runner.stop_signal}")
-    if rank > 0:
-        return ""
-    final = runner.checkpoint_path()
-    if args.export and os.path.isfile(final):
-        from gimwarp.export import export_checkpoint
+    try:
+        if runner.stop_signal is not None:
+            path = runner.checkpoint_path()
+            if rank == 0:
+                print(f"Interrupted: saved {path}; continue with --resume {path}", file=sys.stderr)
+            raise KeyboardInterrupt(f"signal {runner.stop_signal}")
+        if rank > 0:
+            return ""
+        final = runner.checkpoint_path()
+        if args.export and os.path.isfile(final):
+            from gimwarp.export import export_checkpoint
 
-        for p in export_checkpoint(final):
-            print(f"exported {p}")
-    return final
+            for p in export_checkpoint(final):
+                print(f"exported {p}")
+        return final
+    finally:
+        _close_process_group()
+
+
+def _close_process_group() -> None:
+    """Wait for every rank (rank 0 may still be exporting), then close the process group. A rank
+    that exits with the group open can abort in gloo's or NCCL's teardown ("terminate called
+    without an active exception"), and torchrun then kills rank 0 before its export is written."""
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        torch.distributed.barrier()
+        torch.distributed.destroy_process_group()
 
 
 if __name__ == "__main__":

@@ -1,9 +1,9 @@
 """The exported policy on the robot: raw sensor values in, joint position targets out, at 50 Hz.
 
     from gimwarp.deploy import Go2Controller
-    ctrl = Go2Controller("results/gimloco")          # policy.onnx + gim.json of gimwarp.export
-    ctrl.reset()                                      # at start-up, and after any pause
-    q_target = ctrl.step(command, ang_vel, gravity, q, qd)   # every 20 ms; send to the PD loop
+    ctrl = Go2Controller("results/training/gimloco_grid_s1")  # policy.onnx + gim.json (gimwarp.export)
+    ctrl.reset()                                              # at start-up, and after any pause
+    q_target = ctrl.step(command, ang_vel, gravity, q, qd)    # every 20 ms; send to the PD loop
 
 Only numpy and onnxruntime: it runs on the robot's computer without Warp, MuJoCo or torch. What
 the env computes on the GPU for the policy, this does on the host, for a batch of robots (one on

@@ -1,7 +1,7 @@
 """Table I of the paper: velocity-tracking MSE under frequent command switching.
 
-    python -m gimwarp.evaluate --checkpoint logs/gimloco/<run>/model_2000.pt \
-        logs/himloco/<run>/model_2000.pt --device cuda --num-envs 4096 --trials 4096 \
+    python -m gimwarp.evaluate --checkpoint logs/gimloco/<run>/model_1999.pt \
+        logs/himloco/<run>/model_1999.pt --device cuda --num-envs 4096 --trials 4096 \
         [--difficulty 0.5] [--steps 500] [--out-dir DIR]
 
 Protocol (docs/EVAL.md, paper Table I), and the choices the paper leaves open:

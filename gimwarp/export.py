@@ -1,6 +1,6 @@
 """Export a trained policy for deployment: ONNX, TorchScript, and the GIM observer's matrices.
 
-    python -m gimwarp.export --checkpoint logs/gimloco/<run>/model_2000.pt [--out-dir DIR]
+    python -m gimwarp.export --checkpoint logs/gimloco/<run>/model_1999.pt [--out-dir DIR]
 
 The exported network maps ONE input vector, the concatenation of the actor's observation groups in
 `input_layout` order (gimloco: o_t (45) then eta_T (450)), to the 12 joint-target actions (mean,

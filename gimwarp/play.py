@@ -1,6 +1,6 @@
 """Watch a trained policy: roll it out deterministically, render a few envs, plot tracking, export USD.
 
-    python -m gimwarp.play --checkpoint logs/gimloco/<run>/model_2000.pt --video play.mp4
+    python -m gimwarp.play --checkpoint logs/gimloco/<run>/model_1999.pt --video play.mp4
     python -m gimwarp.play --checkpoint model.pt --video play.gif --plot tracking.png --usd traj.usda \\
         --num-envs 4 --steps 500 --device cpu
 

@@ -227,7 +227,8 @@ def summarise(runs: list[Run], last_fraction: float = 0.1, targets: dict[str, fl
         entry = {
             "runs": len(rows),
             "seeds": seeds,
-            "num_envs": sorted({r["num_envs"] for r in rows}, key=str),
+            # the distinct values over the variant's runs (runs.csv pairs them per run); unknown last
+            "num_envs": sorted({r["num_envs"] for r in rows}, key=lambda n: (n is None, n or 0)),
         }
         entry["iterations"] = sorted({r["iterations"] for r in rows})
         for name in (*METRICS, *TIMES, "iteration_time"):

@@ -1,8 +1,10 @@
 """Run by tests/test_distributed.py under torchrun: a tiny distributed training on the CPU (gloo),
 resumed from RESUME when given; every rank writes its final actor parameters and
 its envs' observations after set-up and at the end to OUT_DIR/actor_rank<r>.pt, obs_start<r>.pt
-and obs_end<r>.pt."""
+and obs_end<r>.pt. The resumed run goes through train.main as the README's torchrun command does
+(rank 0 exports, every rank closes the process group); the first calls setup and learn itself."""
 
+import dataclasses
 import os
 import sys
 
@@ -28,12 +30,26 @@ def main(out_dir: str, resume: str | None) -> None:
         resume=resume,
         max_iterations=1 if resume else 2,
     )
-    runner, cfg, rank = train.setup(args)
-    torch.save(runner.env.get_observations()["policy"].clone(), os.path.join(out_dir, f"obs_start{rank}.pt"))
-    runner.learn(num_learning_iterations=cfg.max_iterations)
+    built, setup = [], train.setup
+
+    def setup_and_record(a):
+        runner, cfg, rank = setup(a)
+        obs = runner.env.get_observations()["policy"].clone()
+        torch.save(obs, os.path.join(out_dir, f"obs_start{rank}.pt"))
+        built.append((runner, rank))
+        return runner, cfg, rank
+
+    train.setup = setup_and_record
+    if resume:
+        train.main(dataclasses.replace(args, export=True))
+        assert not torch.distributed.is_initialized(), "train.main left the process group open"
+    else:
+        runner, cfg, rank = train.setup(args)
+        runner.learn(num_learning_iterations=cfg.max_iterations)
+        torch.distributed.barrier()
+    runner, rank = built[0]
     torch.save(runner.alg.get_policy().state_dict(), os.path.join(out_dir, f"actor_rank{rank}.pt"))
     torch.save(runner.env.get_observations()["policy"].clone(), os.path.join(out_dir, f"obs_end{rank}.pt"))
-    torch.distributed.barrier()
 
 
 if __name__ == "__main__":

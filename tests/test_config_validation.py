@@ -177,3 +177,19 @@ def test_train_cli_rejects_bad_overrides_before_any_work(override, field):
 def test_train_cli_accepts_a_null_gim_window():
     args = train.TrainArgs(device="cpu", overrides=("env.observations.gim_window=null",))
     assert train.build_config(args, on_gpu=False).env.observations.gim_window is None
+
+
+def test_the_small_cpu_run_gives_every_terrain_type_a_column():
+    """Without a GPU and --num-envs, train.py shrinks the grid; every type of the published grid
+    keeps a column (the published shares would drop the two 5 % slopes at 5 or 6 columns)."""
+    import warnings
+
+    from terrains.grid import column_types
+
+    cfg = train.build_config(train.TrainArgs(device="cpu"), on_gpu=False)
+    published = TrainConfig().env.terrain.grid
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        columns = column_types(cfg.env.terrain.grid)
+    assert sorted(columns) == sorted(t for t, share in published.proportions.items() if share > 0)
+    assert (cfg.env.num_envs, cfg.max_iterations, cfg.env.terrain.grid.rows) == (32, 6, 4)

@@ -44,6 +44,10 @@ def test_two_ranks_train_resume_and_end_with_identical_parameters(tmp_path):
     assert sorted(p.name for p in (second / "gimloco" / "dist").glob("model_*.pt")) == ["model_2.pt"]
     assert torch.equal(torch.load(second / "obs_start0.pt"), torch.load(first / "obs_end0.pt"))
     assert not torch.equal(torch.load(second / "obs_start1.pt"), torch.load(first / "obs_end0.pt"))
+    # ... and, run through train.main as the README's torchrun command is, rank 0 exported the
+    # policy before the ranks closed the process group.
+    exported = second / "gimloco" / "dist"
+    assert all((exported / f).is_file() for f in ("policy.onnx", "policy.pt", "gim.json"))
     saved = torch.load(first / "gimloco" / "dist" / "model_1.pt", weights_only=False)
     assert "env_state" in saved
 

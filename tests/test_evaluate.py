@@ -362,6 +362,19 @@ def test_time_to_target_sums_training_time(synthetic_runs):
     assert row["MRTL>=5 iteration"] == 18  # 10 NLTS: 10 (0.3 + 0.01 it) < 5 until the jump at 18
 
 
+def test_variant_summary_lists_its_runs_num_envs_in_numeric_order(synthetic_runs):
+    import dataclasses
+
+    from gimwarp import tables
+
+    runs, _ = synthetic_runs
+    gim = [tables.load_run(r) for r in runs if "gimloco" in r][:2]
+    mixed = [dataclasses.replace(gim[0], num_envs=32), dataclasses.replace(gim[1], num_envs=8)]
+    assert tables.summarise(mixed)["variants"]["gimloco"]["num_envs"] == [8, 32]
+    unknown = [mixed[0], dataclasses.replace(gim[1], num_envs=None)]
+    assert tables.summarise(unknown)["variants"]["gimloco"]["num_envs"] == [32, None]
+
+
 def test_tables_reductions():
     from gimwarp import tables
 
