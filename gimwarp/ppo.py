@@ -34,6 +34,7 @@ Two changes to rsl-rl's PPO, both by extension (no fork):
 from __future__ import annotations
 
 import itertools
+import warnings
 
 import torch
 from rsl_rl.algorithms import PPO
@@ -130,13 +131,16 @@ class GIMPPO(PPO):
             self.optimizer = opt_class(params, lr=lr, **fused)
         modules = [*self.actor.modules(), *self.critic.modules()]
         normalised = any(type(m).__name__ == "EmpiricalNormalization" for m in modules)
-        self.cuda_graph = (
-            cuda_graph
-            and self.device_lr
-            and torch.device(self.device).type == "cuda"
-            and not self.is_multi_gpu
-            and not normalised
-        )
+        blockers = {
+            "it needs a CUDA device": torch.device(self.device).type != "cuda",
+            "it needs the sync-free update (device_lr)": not self.device_lr,
+            "it runs on one GPU (several all-reduce gradients in the step)": self.is_multi_gpu,
+            "observation normalisation's std is a new tensor after each update": normalised,
+        }
+        reasons = [why for why, applies in blockers.items() if applies]
+        if cuda_graph and reasons:
+            warnings.warn(f"ppo.cuda_graph is off for this run: {'; '.join(reasons)}", stacklevel=2)
+        self.cuda_graph = cuda_graph and not reasons
         """Replay the sync-free minibatch step as a CUDA graph (see the module docstring)."""
         self._graph: torch.cuda.CUDAGraph | None = None
         self._graph_batch = None

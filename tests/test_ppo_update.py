@@ -254,7 +254,8 @@ def test_cuda_graph_is_off_on_the_cpu():
     actor, obs = make_actor("gimloco")
     critic = MLPModel(obs, {"critic": ["critic"]}, "critic", 1, hidden_dims=(64, 64))
     storage = RolloutStorage("rl", N, STEPS, obs, [NUM_ACTIONS], "cpu")
-    assert not GIMPPO(actor, critic, storage, cuda_graph=True).cuda_graph
+    with pytest.warns(UserWarning, match="ppo.cuda_graph is off for this run: it needs a CUDA device"):
+        assert not GIMPPO(actor, critic, storage, cuda_graph=True).cuda_graph
 
 
 @pytest.mark.parametrize("variant", ["gimloco", None])
