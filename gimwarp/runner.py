@@ -9,6 +9,8 @@ an uninterrupted one bit for bit.
 
 from __future__ import annotations
 
+import datetime
+import math
 import os
 import sys
 import time
@@ -48,6 +50,19 @@ def distributed_rank() -> tuple[int, int, int]:
 class _StopAfterIteration(Exception):
     """Raised after a completed iteration when the run is to stop there (the time limit, a signal);
     caught in `learn`, which saves that iteration's checkpoint."""
+
+
+def time_limit_eta(
+    elapsed: float, done: int, limit: float, it: int, last_it: int
+) -> tuple[float, int] | None:
+    """(seconds left, last iteration) of a run that stops after the first iteration ending past
+    `limit` s, at the mean time per iteration so far (`done` iterations in `elapsed` s, the last
+    of them `it`); None when the iteration limit `last_it` comes first."""
+    per = elapsed / done
+    more = max(1, math.ceil((limit - elapsed) / per))
+    if it + more >= last_it:
+        return None
+    return more * per, it + more
 
 
 class GIMRunner(OnPolicyRunner):
@@ -94,6 +109,8 @@ class GIMRunner(OnPolicyRunner):
         """Stop after the first iteration that ends this many seconds after `learn` began (then
         save and return as at the end of a run): a chunk of a long run fits a bounded job."""
         self._learn_start = 0.0
+        self._learn_iterations = (0, 0)
+        """(first iteration, iteration count) of the `learn` under way."""
         self.stop_signal: int | None = None
         """A signal asked the run to stop (`request_stop`): it stops after the iteration under way."""
         self._completed_here = False
@@ -124,6 +141,7 @@ class GIMRunner(OnPolicyRunner):
 
     def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
         self._learn_start = time.monotonic()
+        self._learn_iterations = (self.current_learning_iteration, num_learning_iterations)
         try:
             super().learn(num_learning_iterations, init_at_random_ep_len)
         except _StopAfterIteration as stop:
@@ -145,6 +163,15 @@ class GIMRunner(OnPolicyRunner):
             raise _StopAfterIteration(f"Stopped by signal {self.stop_signal}")
         if timed_out:
             raise _StopAfterIteration(f"Time limit of {self.time_limit_s / 60:g} min reached")
+        if self.time_limit_s is not None and self.logger.writer is not None:
+            first, count = self._learn_iterations
+            eta = time_limit_eta(elapsed, it + 1 - first, self.time_limit_s, it, first + count - 1)
+            if eta is not None:  # rsl-rl's ETA above counts to the iteration limit
+                seconds, last = eta
+                print(
+                    f"{'ETA (time limit):':>40} {datetime.timedelta(seconds=int(seconds))}, "
+                    f"after iteration ~{last} of the {self.time_limit_s / 60:g} min limit"
+                )
 
     def save(self, path: str, infos: dict | None = None) -> None:
         if not self._completed_here:

@@ -117,6 +117,34 @@ def test_time_limit_stops_after_the_iteration_that_passes_it(tmp_path):
     assert torch.load(resumed, weights_only=False)["iter"] == 2
 
 
+def test_time_limit_eta():
+    from gimwarp.runner import time_limit_eta
+
+    # 3 iterations in 30 s, 60 s limit: 3 more end past it, after iteration 2 + 3 = 5 of 0..49
+    assert time_limit_eta(30.0, 3, 60.0, 2, 49) == (30.0, 5)
+    # 24 s left at 9 s each: the one that ends past the limit is the third
+    assert time_limit_eta(36.0, 4, 60.0, 3, 49) == pytest.approx((27.0, 6))
+    assert time_limit_eta(59.9, 1, 60.0, 0, 49) == (59.9, 1)  # at least one more
+    assert time_limit_eta(30.0, 3, 60.0, 2, 5) is None  # the iteration limit comes first
+    assert time_limit_eta(30.0, 3, 600.0, 2, 49) is None
+
+
+def test_a_time_limited_run_prints_its_eta(tmp_path, monkeypatch, capsys):
+    import gimwarp.runner
+
+    calls = []
+
+    def eta(*a):
+        calls.append(a)
+        return 12.0, 7
+
+    monkeypatch.setattr(gimwarp.runner, "time_limit_eta", eta)
+    train.main(_args(tmp_path, max_iterations=2, max_minutes=60.0))
+    assert "ETA (time limit): 0:00:12, after iteration ~7 of the 60 min limit" in capsys.readouterr().out
+    # (elapsed, done, limit, it, last_it) after iterations 0 and 1 of 0..1
+    assert [(c[1], c[2], c[3], c[4]) for c in calls] == [(1, 3600.0, 0, 1), (2, 3600.0, 1, 1)]
+
+
 def _signal_during(monkeypatch, run, iteration, step, times=1):
     """Send SIGTERM `times` from inside env.step number `step` of `iteration` (6 steps each); returns
     a dict that gets the bytes of model_0.pt as they were at that moment."""
