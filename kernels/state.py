@@ -108,7 +108,8 @@ def _accumulate_contacts(
     leg_contact_out: wp.array(dtype=int),
 ):
     cid = wp.tid()
-    if cid >= wp.min(nacon[0], contact_dist.shape[0]):
+    # The launch covers the contact buffer; nacon counts past it when the buffer overflows.
+    if cid >= nacon[0]:
         return
     if contact_dist[cid] > 0.0:
         return

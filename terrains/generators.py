@@ -5,7 +5,9 @@ Slopes are given as rise over run (tan of the angle), the way legged_gym's `pyra
 uses `slope`: there the rise over the half tile is slope * half_width. legged_gym multiplies the
 two axis ramps (xx * yy) which makes a saddle whose gradient is `slope` only at the edge midpoints;
 here the pyramid has four planar faces, so the gradient is exactly `slope` on every ramp.
-All tiles meet their neighbours at z = 0 along the tile boundary (except user meshes).
+Slope, rough, stair and gap tiles meet their neighbours at z = 0 along the tile boundary. Discrete
+blocks may reach it, and the stepping-stones pit lies at -depth there: where two tiles share an
+edge sample the grid keeps the higher (terrains/grid.py), so a seam can be a step, as in legged_gym.
 """
 
 from __future__ import annotations
@@ -98,7 +100,8 @@ class SteppingStonesConfig:
     """Square stones separated by gaps over a pit; a flat platform at the centre."""
 
     size_easy: float = 1.5
-    """Stone side (m) at difficulty 0 (legged_gym: 1.5 (1.05 - d))."""
+    """Stone side (m) at difficulty 0; it goes linearly to size_hard at difficulty 1 (legged_gym's
+    1.5 (1.05 - d) gives 1.575 to 0.075 m). Stepping stones are not in the published grid."""
     size_hard: float = 0.3
     """Stone side (m) at difficulty 1."""
     gap_easy: float = 0.05

@@ -237,9 +237,15 @@ def test_rsl_rl_runner_takes_steps_with_the_env(device, tmp_path):
     }
     env.log_interval = 4
     runner = OnPolicyRunner(env, train_cfg, log_dir=str(tmp_path), device=str(env.device))
+    initial = {k: v.clone() for k, v in runner.alg.actor.state_dict().items()}
     runner.learn(num_learning_iterations=2)
     assert runner.current_learning_iteration == 1
-    assert list(tmp_path.glob("model_*.pt"))
+    trained = runner.alg.actor.state_dict()
+    assert all(torch.isfinite(v).all() for v in trained.values())
+    assert any(not torch.equal(v, initial[k]) for k, v in trained.items())  # the updates reached it
+    # rsl-rl's end-of-run checkpoint holds the trained actor
+    saved = torch.load(tmp_path / "model_1.pt", weights_only=False)["actor_state_dict"]
+    assert saved.keys() == trained.keys() and all(torch.equal(saved[k], trained[k]) for k in saved)
 
 
 @pytest.mark.parametrize(

@@ -14,9 +14,12 @@ import pytest
 import torch
 import torch.nn.functional as F
 from rsl_rl.runners import OnPolicyRunner
+from rsl_rl.utils import resolve_class
 from tensordict import TensorDict
+from torch.distributions import Normal
 
 from gimwarp.models import Estimator, GIMActor, TCNEncoder, sinkhorn, swapped_prediction_loss
+from gimwarp.train_config import VARIANTS, TrainConfig, rsl_rl_config
 
 N = 8
 NUM_ACTIONS = 12
@@ -269,6 +272,92 @@ def test_actor_forward_sample_log_prob(variant):
     assert vel.shape == (N, 3) and z.shape == (N, 16)
 
 
+def reference_estimates(actor, source: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """HIMloco's estimator read by hand: of the source encoder's output, the first 3 entries are
+    v_hat and the rest, scaled to unit length, is z."""
+    out = actor.estimator.source_encoder(source)
+    return out[:, :3], out[:, 3:] / out[:, 3:].norm(dim=-1, keepdim=True)
+
+
+def reference_mean(actor, variant: str, part: dict[str, torch.Tensor]):
+    """The action mean per docs/EVAL.md's variants table (Fig. 3 for gimloco), from the actor's
+    submodules, with the concatenations done here. part: group name -> what the actor sees of it.
+
+    Returns (mean, estimator source, (v_hat, z)); the last two are None for "ppo"."""
+    o_t, eta, history = part.get("policy"), part.get("gim"), part.get("history")
+    if variant == "ppo":
+        return actor.mlp(o_t), None, None
+    source = history if variant in ("himloco", "himloco_tcn") else eta
+    v_hat, z = reference_estimates(actor, source)
+    if variant == "gimloco":
+        head = torch.cat(
+            [actor.one_step_branch(torch.cat([o_t, v_hat, z], dim=-1)), actor.gim_branch(eta)], dim=-1
+        )
+    elif variant == "gimloco_no_onestep":
+        head = torch.cat([eta, v_hat, z], dim=-1)
+    else:  # gimloco_no_gim_input, himloco, himloco_tcn
+        head = torch.cat([o_t, v_hat, z], dim=-1)
+    return actor.mlp(head), source, (v_hat, z)
+
+
+@pytest.mark.parametrize("normalize", [False, True], ids=["raw", "normalised"])
+@pytest.mark.parametrize("reverse", [False, True], ids=["config_order", "reversed_groups"])
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_actor_output_rebuilt_from_its_parts(variant, reverse, normalize):
+    """The actor rsl-rl builds from rsl_rl_config (as the runner does) against `reference_mean`:
+    deterministic output, distribution (log_prob, entropy) and estimates. Reversed group order and
+    observation normalisation check that each part is read from the right place of the normalised
+    concatenation; the estimator's outputs must enter the policy detached (GIMActor's docstring)."""
+    rcfg = rsl_rl_config(TrainConfig(variant=variant))
+    groups = list(rcfg["obs_groups"]["actor"])
+    if reverse:
+        groups.reverse()
+    obs = fake_obs(variant)
+    if normalize:
+        # Offset and scale so that normalising changes every input by O(1), not by a few percent.
+        obs = obs.apply(lambda t: 2.0 * t + 0.5)
+    actor_class, actor_cfg = resolve_class(rcfg["actor"])
+    torch.manual_seed(0)
+    actor = actor_class(
+        obs, {"actor": groups}, "actor", NUM_ACTIONS, obs_normalization=normalize, **actor_cfg
+    )
+    actor.update_normalization(obs)  # a no-op when off
+    # Distinct per-action stds, so that a wrong std (or std taken as variance) shows in log_prob.
+    std = torch.linspace(0.3, 1.7, NUM_ACTIONS)
+    with torch.no_grad():
+        actor.distribution.std_param.copy_(std)
+
+    x = torch.cat([obs[g] for g in groups], dim=-1)
+    if normalize:
+        x = actor.obs_normalizer(x)
+        assert (x - torch.cat([obs[g] for g in groups], dim=-1)).abs().mean() > 0.5
+    part = dict(zip(groups, torch.split(x, [obs[g].shape[-1] for g in groups], dim=-1), strict=True))
+    expected, source, estimates = reference_mean(actor, variant, part)
+
+    # Same float32 operations on the same values; z's normalisation may round differently.
+    close = {"rtol": 1e-5, "atol": 1e-6}
+    mean = actor(obs)
+    torch.testing.assert_close(mean, expected, **close)
+    sample = actor(obs, stochastic_output=True)
+    assert not torch.allclose(sample, expected)
+    reference = Normal(expected, std.expand(N, NUM_ACTIONS))
+    torch.testing.assert_close(actor.output_mean, expected, **close)
+    torch.testing.assert_close(actor.output_std, std.expand(N, NUM_ACTIONS))
+    torch.testing.assert_close(actor.get_output_log_prob(sample), reference.log_prob(sample).sum(-1), **close)
+    torch.testing.assert_close(actor.output_entropy, reference.entropy().sum(-1), **close)
+    if variant == "ppo":
+        return
+
+    torch.testing.assert_close(actor.estimator_source(obs), source)
+    for got, want in zip(actor.estimate(obs), estimates, strict=True):
+        torch.testing.assert_close(got, want, **close)
+    # Detached: the policy's output has no path back to the estimator; the reference, built
+    # without detaching, has one (so this check can fail).
+    encoder = list(actor.estimator.source_encoder.parameters())
+    assert all(g is None for g in torch.autograd.grad(mean.sum(), encoder, allow_unused=True))
+    assert any(g.abs().sum() > 0 for g in torch.autograd.grad(expected.sum(), encoder))
+
+
 def test_actor_layer_sizes():
     actor, _ = make_actor("gimloco")
     linears = lambda m: [(l.in_features, l.out_features) for l in m if isinstance(l, torch.nn.Linear)]  # noqa: E731
@@ -283,9 +372,29 @@ def test_actor_layer_sizes():
     assert linears(make_actor("himloco")[0].estimator.source_encoder)[0] == (270, 128)
 
 
+def has_parameters(module: torch.nn.Module) -> bool:
+    return any(True for _ in module.parameters())
+
+
 @pytest.mark.parametrize("variant", list(VARIANT_GROUPS))
 def test_ppo_gradients_do_not_reach_the_estimator(variant):
     actor, obs = make_actor(variant)
+    # Only gimloco's dual head has trainable branches (EVAL.md); elsewhere they are pass-throughs,
+    # so a gradient check over them would check nothing and is not made.
+    branches = [actor.one_step_branch, actor.gim_branch]
+    assert [has_parameters(b) for b in branches] == [variant == "gimloco"] * 2
+    trained = [actor.mlp] + [b for b in branches if has_parameters(b)]
+
+    # The estimator must feed the policy (else "no gradient reaches it" would hold vacuously):
+    # moving its velocity output moves the action.
+    with torch.no_grad():
+        before = actor(obs)
+        last = [m for m in actor.estimator.source_encoder.modules() if isinstance(m, torch.nn.Linear)][-1]
+        last.bias[:3] += 1.0
+        moved = actor(obs)
+        last.bias[:3] -= 1.0
+    assert (moved - before).abs().max() > 1e-4
+
     sample = actor(obs, stochastic_output=True)
     actor(obs, stochastic_output=True)  # PPO's update re-evaluates the distribution
     loss = (
@@ -294,13 +403,15 @@ def test_ppo_gradients_do_not_reach_the_estimator(variant):
         + actor(obs).square().mean()
     )
     loss.backward()
+    # None, not merely zero: a zero .grad would still let an optimiser over all parameters move the
+    # estimator (Adam's momentum, weight decay); the estimator must not be in PPO's graph at all.
     for name, p in actor.estimator.named_parameters():
-        assert p.grad is None or not p.grad.any(), name
-    trained = [actor.mlp, actor.one_step_branch, actor.gim_branch]
+        assert p.grad is None, name
     for module in trained:
         for name, p in module.named_parameters():
             assert p.grad is not None and p.grad.abs().sum() > 0, name
-    assert actor.distribution.std_param.grad is not None
+    std_grad = actor.distribution.std_param.grad
+    assert std_grad is not None and std_grad.abs().sum() > 0
     estimator_ids = {id(p) for p in actor.estimator.parameters()}
     policy_ids = {id(p) for p in actor.policy_parameters()}
     assert not estimator_ids & policy_ids

@@ -377,10 +377,19 @@ def test_compute_rewards_rejects_wrong_scale_count(device):
 
 
 def test_only_positive_clips_the_total_but_not_the_episode_sums(device):
+    # Random states have negative totals; every other env is a calm robot that tracks its command
+    # (tracking rewards, almost no penalties), so both signs of the total meet the clip.
     st = _random_state(np.random.default_rng(3))
+    calm = _static_state(N)
+    calm["command"] = st["command"]
+    calm["base_lin_vel"][:, :2] = st["command"][:, :2]
+    calm["base_ang_vel"][:, 2] = st["command"][:, 2]
+    for k in st:
+        st[k][::2] = calm[k][::2]
     scales = reward_scales(WEIGHTS, DT)
     plain, sums = _Rewards(device, scales, len(st["command"])).step(st)
-    assert np.any(plain < 0)
+    assert np.any(plain < 0) and np.any(plain > 0)
     clipped, sums_clipped = _Rewards(device, scales, len(st["command"]), only_positive=True).step(st)
-    np.testing.assert_allclose(clipped, np.maximum(plain, 0.0), rtol=1e-6, atol=1e-9)
+    np.testing.assert_array_equal(clipped[plain > 0], plain[plain > 0])  # kept as computed
+    np.testing.assert_array_equal(clipped[plain <= 0], 0.0)
     np.testing.assert_array_equal(sums_clipped, sums)

@@ -255,3 +255,117 @@ def test_contact_flags_match_mujoco_contacts(mjm, device):
         np.testing.assert_array_equal(out["foot_contact"].numpy(), feet)
         np.testing.assert_array_equal(out["base_contact"].numpy(), base)
         np.testing.assert_array_equal(out["leg_contact"].numpy(), leg)
+
+
+def _margin_states(mjm) -> np.ndarray:
+    """Two standing states, rolled 0.02 rad so the left feet sit ~7 mm above the right ones (the rear
+    feet are ~1 cm higher than the front at q0): 0: the FR foot 2 mm into the floor, FL ~5 mm above
+    it, the rear feet higher; 1: the same pose 6 mm lower, FL ~1 mm and FR 8 mm into the floor, RR
+    still ~1.5 mm above it. Heights are set from C MuJoCo's kinematics (the FR sphere's bottom)."""
+    roll = 0.02
+    qpos = np.zeros((2, mjm.nq))
+    qpos[:, 2] = 0.5
+    qpos[:, 3:7] = [np.cos(roll / 2), np.sin(roll / 2), 0, 0]  # about x: +y (the left side) goes up
+    qpos[:, 7:] = go2.DEFAULT_JOINT_POS
+    mjd = mujoco.MjData(mjm)
+    mjd.qpos[:] = qpos[0]
+    mujoco.mj_kinematics(mjm, mjd)
+    fr = mjm.geom("FR_foot").id
+    qpos[:, 2] -= mjd.geom_xpos[fr, 2] - mjm.geom_size[fr, 0] + np.array([0.002, 0.008])
+    return qpos.astype(np.float32).astype(np.float64)
+
+
+def test_contact_inside_the_margin_is_not_a_touch(device):
+    """MuJoCo reports a contact once two geoms are closer than their margin, with dist > 0 while they
+    are still apart; the flags count a foot as touching only at dist <= 0. go2.xml's margins are all
+    zero, so this copy widens the FL foot's to 1 cm: a foot hovering inside it must read 0, the same
+    foot pressed into the floor 1, and the penetrating FR foot 1 in both."""
+    mjm = mujoco.MjModel.from_xml_path(str(go2.GO2_XML))  # not the shared fixture: it is modified
+    fl, fr = mjm.geom("FL_foot").id, mjm.geom("FR_foot").id
+    floor = mjm.geom("floor").id
+    mjm.geom_margin[fl] = 0.01
+    role = _geom_roles(mjm)
+    qpos = _margin_states(mjm)
+    qvel = np.zeros((len(qpos), mjm.nv))
+    # C MuJoCo: world 0 has the FL contact at its hover height, positive; world 1 has it negative
+    mjd = mujoco.MjData(mjm)
+    fl_dist = []
+    for q in qpos:
+        mjd.qpos[:] = q
+        mujoco.mj_forward(mjm, mjd)
+        bottom = mjd.geom_xpos[[fl, fr], 2] - mjm.geom_size[[fl, fr], 0]
+        pairs = {tuple(sorted(c.geom)): c.dist for c in mjd.contact[: mjd.ncon]}
+        assert pairs[(floor, fr)] < 0
+        np.testing.assert_allclose([pairs[(floor, fl)], pairs[(floor, fr)]], bottom, atol=1e-6)
+        fl_dist.append(pairs[(floor, fl)])
+    assert 0.003 < fl_dist[0] < 0.008 and fl_dist[1] < -0.0005
+    feet, _, _, _ = _mujoco_flags(mjm, qpos, role)
+    np.testing.assert_array_equal(feet, [[0, 1, 0, 0], [1, 1, 0, 0]])
+    with wp.ScopedDevice(device):
+        _, d = _warp_data(mjm, qpos, qvel)
+        out = _run_robot_state(mjm, d, len(qpos))
+        contact_flags(
+            wp.array(role, dtype=int),
+            d.nacon,
+            d.contact.dist,
+            d.contact.geom,
+            d.contact.worldid,
+            out["foot_contact"],
+            out["base_contact"],
+            out["leg_contact"],
+        )
+        # MuJoCo Warp's list holds the hovering contact too, so the kernel does meet a dist > 0 entry
+        n = d.nacon.numpy()[0]
+        geom, dist = np.sort(d.contact.geom.numpy()[:n], axis=1), d.contact.dist.numpy()[:n]
+        hover = (d.contact.worldid.numpy()[:n] == 0) & (geom == sorted([floor, fl])).all(axis=1)
+        assert hover.sum() == 1
+        np.testing.assert_allclose(dist[hover], fl_dist[0], atol=1e-5)
+        np.testing.assert_array_equal(out["foot_contact"].numpy(), feet)
+        assert not out["base_contact"].numpy().any() and not out["leg_contact"].numpy().any()
+
+
+def test_only_the_first_nacon_contacts_count(mjm, device):
+    """The contact buffer holds naconmax entries of which only the first nacon are this step's; the
+    rest are left over from earlier steps. Lowering nacon by hand puts real contacts past it in their
+    place: the flags must be those of the first nacon entries alone (a numpy replay of the flag rule),
+    not of the whole buffer, and nacon = 0 flags nothing."""
+    role = _geom_roles(mjm)
+    qpos, qvel = _contact_states(mjm)
+    n = len(qpos)
+
+    def replay(geom, dist, world):
+        feet, base, leg = np.zeros((n, 4), np.int32), np.zeros(n, np.int32), np.zeros(n, np.int32)
+        for (g0, g1), dd, w in zip(geom, dist, world, strict=True):
+            r = max(role[g0], role[g1])
+            if dd > 0:
+                continue
+            if 0 <= r < 4:
+                feet[w, r] = 1
+            elif r == int(GEOM_ROLE_BASE):
+                base[w] = 1
+            elif r >= int(GEOM_ROLE_LEG):
+                leg[w] |= 1 << (r - int(GEOM_ROLE_LEG))
+        return feet, base, leg
+
+    with wp.ScopedDevice(device):
+        _, d = _warp_data(mjm, qpos, qvel)
+        total = int(d.nacon.numpy()[0])
+        geom, dist, world = d.contact.geom.numpy(), d.contact.dist.numpy(), d.contact.worldid.numpy()
+        full = replay(geom[:total], dist[:total], world[:total])
+        for count in (0, total // 2):
+            part = replay(geom[:count], dist[:count], world[:count])
+            # the entries from count to total would raise flags the first count do not
+            assert any((a != b).any() for a, b in zip(part, full, strict=True))
+            out = _run_robot_state(mjm, d, n)
+            contact_flags(
+                wp.array(role, dtype=int),
+                wp.array([count], dtype=int),
+                d.contact.dist,
+                d.contact.geom,
+                d.contact.worldid,
+                out["foot_contact"],
+                out["base_contact"],
+                out["leg_contact"],
+            )
+            for got, want in zip(("foot_contact", "base_contact", "leg_contact"), part, strict=True):
+                np.testing.assert_array_equal(out[got].numpy(), want)

@@ -96,21 +96,109 @@ def test_stairs_heights_treads_and_risers(down, d):
     np.testing.assert_allclose(left, -4 + np.arange(1, 9) * tread, atol=1e-9)
 
 
+def _runs(line: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Maximal runs of equal values along a 1-D array: (value of each run, its length in samples)."""
+    starts = np.r_[0, np.flatnonzero(np.diff(line) != 0) + 1]
+    return line[starts], np.diff(np.r_[starts, len(line)])
+
+
+# Cell-centre samples of a 0.1 m lattice over the 8 m tile: discrete blocks have corners and sides on
+# multiples of 0.1 m (DiscreteConfig.snap), so no sample lies on a block edge and a block of side s
+# covers exactly s / 0.1 samples along that axis.
+_CELL = 0.1
+_CENTRES = -SIZE[0] / 2 + _CELL * (np.arange(round(SIZE[0] / _CELL)) + 0.5)
+
+
 @pytest.mark.parametrize("d", [0.0, 0.5, 1.0])
 def test_discrete_obstacle_heights(d):
-    tile = make("discrete", d)
+    """Block heights follow RECIPE's 0.05 + 0.1 d (levels +-h, +-h/2), and every block that can be
+    measured whole has both sides within DiscreteConfig's [size_min, size_max] = [1, 2] m.
+
+    Later blocks overwrite earlier ones and may overlap, abut or be cut by the tile edge or the centre
+    platform, so a raised region is in general not one block. A connected region of one height that
+    fills its bounding box, touches neither the tile edge nor the platform and has only bare ground
+    (z = 0) around it is made only of blocks lying wholly inside it (a block reaching past it would
+    cover a neighbour sample). Its sides are therefore at least size_min; they exceed size_max only if
+    equal-height blocks happened to tile a longer rectangle, which these seeds do not produce. Twenty
+    seeds give enough such blocks that the bound is not checked on a handful.
+    """
+    from scipy import ndimage
+
+    cfg = TYPES.discrete
     h = 0.05 + 0.1 * d
-    levels = np.unique(np.round(tile.mesh.vertices[:, 2], 9))
+    v = make("discrete", d).mesh.vertices
+    levels = np.unique(np.round(v[:, 2], 9))
     assert set(levels) <= {0.0, round(h, 9), round(-h, 9), round(h / 2, 9), round(-h / 2, 9)}
     assert len(levels) >= 3
-    # every block side is within 1-2 m (before clipping at the tile edge), snapped to 0.1 m
-    v = tile.mesh.vertices
+    # mesh corners on the 0.1 m snap lattice
     assert np.allclose(np.round(v[:, :2] / 0.1) * 0.1, v[:, :2], atol=1e-9)
 
+    x, y = np.meshgrid(_CENTRES, _CENTRES, indexing="ij")
+    platform = (np.abs(x) < cfg.platform / 2) & (np.abs(y) < cfg.platform / 2)
+    n = len(_CENTRES)
+    sides, seen = [], set()
+    for seed in range(20):
+        z = make("discrete", d, seed=seed).height(x, y)
+        np.testing.assert_array_equal(z[platform], 0.0)
+        heights = np.unique(z[z != 0])
+        seen.update(np.round(heights, 9))
+        for u in heights:
+            labels, _ = ndimage.label(z == u)  # 4-connected: diagonal neighbours are separate
+            for k, box in enumerate(ndimage.find_objects(labels), start=1):
+                region = labels == k
+                if not region[box].all():  # not a rectangle: overlapped or cut by another block
+                    continue
+                if box[0].start == 0 or box[1].start == 0 or box[0].stop == n or box[1].stop == n:
+                    continue  # clipped at the tile edge
+                ring = ndimage.binary_dilation(region) & ~region
+                if (z[ring] != 0).any() or platform[ring].any():
+                    continue  # touches another block, or the platform may have cut it
+                sides.extend(np.array(region[box].shape) * _CELL)
+    assert seen == {round(u, 9) for u in (-h, -h / 2, h / 2, h)}  # all four levels occur
+    assert len(sides) >= 2 * 10, f"only {len(sides) // 2} measurable blocks"
+    sides = np.array(sides)
+    assert sides.min() >= cfg.size_min - 1e-9 and sides.max() <= cfg.size_max + 1e-9, sides
+    assert np.ptp(sides) >= 0.5  # the sizes spread over the range, not one repeated block
 
-def test_stepping_stones_and_gaps():
-    stones = make("stepping_stones", 0.5)
-    assert set(np.unique(np.round(stones.mesh.vertices[:, 2], 9))) == {0.0, -1.0}
+
+@pytest.mark.parametrize(
+    ("d", "stone", "gap"),
+    # SteppingStonesConfig: stone 1.5 + (0.3 - 1.5) d, gap 0.05 + (0.2 - 0.05) d, both to the nearest
+    # 0.05 m. Difficulties chosen away from rounding ties (d = 0.5 gives a gap of exactly 0.125).
+    [(0.25, 1.2, 0.1), (0.75, 0.6, 0.15), (1.0, 0.3, 0.2)],
+)
+def test_stepping_stone_sizes_and_gaps(d, stone, gap):
+    """Sampled on a 1 cm lattice (cell centres: stone edges are multiples of 0.05 m, so none lies on
+    a sample), outside the centre platform: along x, every stone run and every gap run between two
+    others is the configured stone side and gap; along y, every stone run is the stone side and every
+    gap run is the gap plus a whole number of stone pitches (each strip has its own phase, so at a
+    given x some strips have a gap where their neighbours have a stone)."""
+    cfg = TYPES.stepping_stones
+    res = 0.01
+    c = -SIZE[0] / 2 + res * (np.arange(round(SIZE[0] / res)) + 0.5)
+    x, y = np.meshgrid(c, c, indexing="ij")
+    z = make("stepping_stones", d).height(x, y)
+    out = np.abs(c) > cfg.platform / 2
+    assert set(np.unique(z[out][:, out])) == {0.0, -cfg.depth}
+    pitch = stone + gap
+    row_stone, row_gap, col_stone, col_gap = [], [], [], []
+    for k in np.flatnonzero(out):
+        # z[:, k]: along x at y = c[k]; z[k, :]: along y at x = c[k]
+        for line, stone_runs, gap_runs in ((z[:, k], row_stone, row_gap), (z[k, :], col_stone, col_gap)):
+            value, length = _runs(line)
+            value, length = value[1:-1], length[1:-1] * res  # the end runs are cut by the tile edge
+            stone_runs.extend(length[value == 0.0])
+            gap_runs.extend(length[value == -cfg.depth])
+    assert len(row_stone) > 100 and len(row_gap) > 100 and len(col_stone) > 100
+    np.testing.assert_allclose(row_stone, stone, atol=res / 2)
+    np.testing.assert_allclose(row_gap, gap, atol=res / 2)
+    np.testing.assert_allclose(col_stone, stone, atol=res / 2)
+    m = (np.array(col_gap) - gap) / pitch
+    np.testing.assert_allclose(m, np.round(m), atol=res / 2 / pitch)
+    assert min(col_gap) == pytest.approx(gap, abs=res / 2)  # adjacent strips with stones side by side
+
+
+def test_gaps_trench():
     gaps = make("gaps", 0.5)
     # trench ring of width 0.1 + 0.9 * 0.5 = 0.55 (snapped to 0.05) outside the 3 m platform
     x = np.array([1.4, 1.6, 2.0, 2.1])

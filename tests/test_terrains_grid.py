@@ -1,7 +1,6 @@
-"""The grid: layout, validation, determinism, heightfield = surface, user meshes, build time."""
+"""The grid: layout, validation, determinism, heightfield = surface, user meshes, full-size extent."""
 
 import dataclasses
-import time
 import warnings
 
 import numpy as np
@@ -232,8 +231,36 @@ def test_mesh_too_small(tmp_path):
         build_grid(cfg)
 
 
-def test_full_grid_builds_in_seconds():
-    t = time.perf_counter()
-    g = build_grid(GridConfig(resolution=0.1))
-    assert time.perf_counter() - t < 20.0
-    assert g.heights.shape == (20 * 80 + 2 * 250 + 1, 10 * 80 + 2 * 250 + 1)
+def test_full_default_grid_extent():
+    """The default grid at RECIPE's 0.1 m scale (build speed is `python -m terrains bench`'s business):
+    10 x 20 tiles of 8 m inside a 25 m border, samples every resolution from -border to the far
+    border in both axes, the border flat at z = 0, and each tile's origin at its centre."""
+    cfg = GridConfig(resolution=0.1)
+    assert (cfg.rows, cfg.cols, cfg.tile_size, cfg.border) == (10, 20, (8.0, 8.0), 25.0)  # RECIPE
+    g = build_grid(cfg)
+    (lx, ly), b, res = cfg.tile_size, cfg.border, cfg.resolution
+    tiles_x, tiles_y = cfg.rows * lx, cfg.cols * ly  # the tiles span [0, rows L] x [0, cols W]
+    # rows along y, columns along x (MuJoCo's hfield layout); both ends are samples
+    shape = (round((tiles_y + 2 * b) / res) + 1, round((tiles_x + 2 * b) / res) + 1)
+    assert g.heights.shape == shape == (2101, 1301)
+    assert g.heights.dtype == np.float32
+    xs, ys = g.sample_xy()
+    assert (g.x0, g.y0) == (-b, -b)
+    np.testing.assert_allclose([xs[-1], ys[-1]], [tiles_x + b, tiles_y + b], atol=1e-9)
+    np.testing.assert_allclose(np.diff(xs), res, atol=1e-9)
+    np.testing.assert_allclose(np.diff(ys), res, atol=1e-9)
+    inside = (ys[:, None] > -1e-9) & (ys[:, None] < tiles_y + 1e-9)
+    inside = inside & (xs[None, :] > -1e-9) & (xs[None, :] < tiles_x + 1e-9)
+    assert not g.heights[~inside].any()  # flat border
+    assert np.abs(g.heights[inside]).max() > 0.1  # and terrain within the tiles
+    assert g.origins.shape == (cfg.rows, cfg.cols, 3)
+    assert g.type_index.shape == g.difficulty.shape == (cfg.rows, cfg.cols)
+    i, j = np.meshgrid(np.arange(cfg.rows), np.arange(cfg.cols), indexing="ij")
+    np.testing.assert_allclose(g.origins[..., 0], (i + 0.5) * lx)
+    np.testing.assert_allclose(g.origins[..., 1], (j + 0.5) * ly)
+    np.testing.assert_allclose(g.difficulty, i / cfg.rows, rtol=1e-6)
+    # the sample at each tile centre carries that tile's platform height: tiles sit where the origins say
+    c = np.rint((g.origins[..., 0] - g.x0) / res).astype(int)
+    r = np.rint((g.origins[..., 1] - g.y0) / res).astype(int)
+    np.testing.assert_allclose(g.heights[r, c], g.origins[..., 2], atol=1e-5)
+    assert np.abs(g.origins[..., 2]).max() > 1.0  # hardest stairs: 8 steps of 0.05 + 0.18 * 0.9 m

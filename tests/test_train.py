@@ -44,6 +44,18 @@ def test_every_variant_trains_with_finite_losses(tmp_path, variant):
         assert torch.isfinite(tensor).all(), name
     if variant != "ppo":
         assert "estimator_optimizer_state_dict" in ckpt
+    run = tmp_path / variant / "run"
+    losses = ["Loss/value", "Loss/surrogate", "Loss/entropy"]
+    losses += [] if variant == "ppo" else ["Loss/estimator_velocity", "Loss/estimator_swap"]
+    scalars = read_scalars(str(run))
+    for tag in losses:
+        steps, values = scalars[tag]
+        assert steps.tolist() == [0, 1] and np.isfinite(values).all(), tag
+    # The second iteration's update moved the policy and, beside it, the estimator.
+    before = torch.load(run / "model_0.pt", weights_only=False)["actor_state_dict"]
+    moved = {k for k, v in ckpt["actor_state_dict"].items() if not torch.equal(v, before[k])}
+    assert any(not k.startswith("estimator.") for k in moved), sorted(moved)
+    assert (variant == "ppo") != any(k.startswith("estimator.") for k in moved), sorted(moved)
     assert (tmp_path / variant / "run" / "config.yaml").is_file()
     info = json.loads((tmp_path / variant / "run" / "run_info.json").read_text())
     assert info["card"] and info["versions"]["warp"] and info["world_size"] == 1
