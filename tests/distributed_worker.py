@@ -1,8 +1,9 @@
 """Run by tests/test_distributed.py under torchrun: a tiny distributed training on the CPU (gloo),
-resumed from RESUME when given; every rank writes its final actor parameters and
-its envs' observations after set-up and at the end to OUT_DIR/actor_rank<r>.pt, obs_start<r>.pt
-and obs_end<r>.pt. The resumed run goes through train.main as the README's torchrun command does
-(rank 0 exports, every rank closes the process group); the first calls setup and learn itself."""
+resumed from RESUME when given; every rank writes its final actor parameters and its envs'
+observations after set-up and at the end to OUT_DIR/actor_rank<r>.pt, obs_start<r>.pt and
+obs_end<r>.pt, and its actor parameters after set-up to actor_start<r>.pt. The resumed run goes
+through train.main as the README's torchrun command does (rank 0 exports, every rank closes the
+process group); the first calls setup and learn itself."""
 
 import dataclasses
 import os
@@ -36,6 +37,8 @@ def main(out_dir: str, resume: str | None) -> None:
         runner, cfg, rank = setup(a)
         obs = runner.env.get_observations()["policy"].clone()
         torch.save(obs, os.path.join(out_dir, f"obs_start{rank}.pt"))
+        initial = {k: v.clone() for k, v in runner.alg.get_policy().state_dict().items()}
+        torch.save(initial, os.path.join(out_dir, f"actor_start{rank}.pt"))
         built.append((runner, rank))
         return runner, cfg, rank
 

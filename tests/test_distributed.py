@@ -19,11 +19,15 @@ def _torchrun(out_dir: Path, *extra: str) -> None:
 
 
 def _same_parameters(out_dir: Path) -> None:
+    """Both ranks end with the same parameters, and the updates moved them (equal because trained
+    alike, not because left as built)."""
     a = torch.load(out_dir / "actor_rank0.pt")
     b = torch.load(out_dir / "actor_rank1.pt")
     assert a.keys() == b.keys()
     for k in a:
         assert torch.equal(a[k], b[k]), k
+    start = torch.load(out_dir / "actor_start0.pt")
+    assert any(not torch.equal(a[k], start[k]) for k in a)
 
 
 def test_two_ranks_train_resume_and_end_with_identical_parameters(tmp_path):
