@@ -25,10 +25,11 @@ if [ "$checks" = 1 ]; then
     echo "== $name: $*" | tee -a "$out/checks/commands.txt"
     timeout "$limit" "$@" 2>&1 | grep -v '^Module' > "$out/checks/$name.txt"; tail -n "${TAIL:-4}" "$out/checks/$name.txt"
     tar -C "$out" -czf "$out/checks.tgz" checks; }  # after each: a call cut short still returns the rest
-  check gpu_tests 150 python -m pytest -q -p no:cacheprovider gpu_tests/test_ppo_cuda.py
-  # pytest -q's summary, "N passed[, ...] in T s"; empty when ONLY skips the test
-  verdict=$(tail -n 1 "$out/checks/gpu_tests.txt" 2>/dev/null)
-  if [[ $verdict =~ ^[0-9]+\ passed ]] && [[ $verdict != *failed* ]] && [[ $verdict != *error* ]]; then
+  check gpu_tests 150 python -m pytest -q -rA -p no:cacheprovider gpu_tests/test_ppo_cuda.py
+  # the graph replay goes into training if its own test passed (-rA lists each test's outcome;
+  # nothing when ONLY skips the check)
+  if grep -q "^PASSED gpu_tests/test_ppo_cuda.py::test_graph_replayed_update_matches_the_eager_one" \
+      "$out/checks/gpu_tests.txt" 2>/dev/null; then
     touch "$marker"
   fi
   TAIL=8 check bench 200 python -m gimwarp.bench --device cuda --num-envs 4096 8192 16384 --steps 100 \

@@ -1,5 +1,7 @@
 """GIMPPO's sync-free update against rsl-rl's own update loop, from the same start."""
 
+import io
+
 import pytest
 import torch
 from rsl_rl.models import MLPModel
@@ -177,19 +179,37 @@ def params_after_updates(device: str, cuda_graph: bool, updates: int = 3) -> tor
     return torch.cat([p.detach().flatten() for p in [*ppo.actor.parameters(), *ppo.critic.parameters()]])
 
 
+def _all_params(ppo: GIMPPO) -> torch.Tensor:
+    return torch.cat([p.detach().flatten() for p in [*ppo.actor.parameters(), *ppo.critic.parameters()]])
+
+
 def run_update_on(device: str) -> None:
+    """An update, a checkpoint written as rsl-rl's optimiser writes it (float lr, CPU step
+    counters), and the next update twice: by the original and by a fresh GIMPPO loaded from the
+    checkpoint. The two must move the parameters alike (the resume loses nothing of Adam's state)."""
     ppo, obs = _gimloco_ppo(device, num_learning_epochs=1)
     assert ppo.device_lr and ppo._lr.device.type == torch.device(device).type
     _rollout_and_update(ppo, obs, torch.Generator(device=device).manual_seed(1))
-    saved = ppo.save()
+    # Through bytes, as a checkpoint goes: the state dict's moment tensors are the optimiser's own.
+    buffer = io.BytesIO()
+    torch.save(ppo.save(), buffer)
+    buffer.seek(0)
+    saved = torch.load(buffer, weights_only=False)
     for key in ("optimizer_state_dict", "estimator_optimizer_state_dict"):
         for group in saved[key]["param_groups"]:
             group.update(lr=float(group["lr"]), fused=None)
         for state in saved[key]["state"].values():
             state["step"] = state["step"].cpu()
-    other, obs = _gimloco_ppo(device, num_learning_epochs=1)
+    other, other_obs = _gimloco_ppo(device, num_learning_epochs=1)
     other.load(saved, None, strict=True)
-    _rollout_and_update(other, obs, torch.Generator(device=device).manual_seed(1))
+    before = _all_params(ppo)
+    assert torch.equal(_all_params(other), before)
+    for p, o in ((ppo, obs), (other, other_obs)):
+        torch.manual_seed(3)  # the same action noise and minibatch order for both
+        _rollout_and_update(p, o, torch.Generator(device=device).manual_seed(2))
+    after = _all_params(ppo)
+    assert not torch.equal(after, before)
+    torch.testing.assert_close(_all_params(other), after)
 
 
 class _ReplayByCalling:

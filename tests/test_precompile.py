@@ -64,10 +64,60 @@ def _rollout(env: Go2Env, steps: int = 6) -> torch.Tensor:
     return torch.stack(out).cpu()
 
 
-def test_env_with_parallel_precompile_steps_like_a_lazily_compiled_one(device):
-    lazy = Go2Env(replace(small_cfg(4), **{"sim.compile_workers": 1}), device=device)
+class _LoadLog:
+    """Every Warp module load that creates an executable (a JIT build or a kernel-cache read; a
+    call that finds the module already loaded adds nothing), tagged with the phase it fell in."""
+
+    def __init__(self):
+        self.phase = "build"
+        self.loads: list[tuple[str, str]] = []
+
+
+def _watch_module_loads(monkeypatch) -> _LoadLog:
+    import warp._src.context as wctx
+
+    log = _LoadLog()
+    original_load = wctx.Module.load
+
+    def load(module, *args, **kwargs):
+        before = len(module.execs)
+        out = original_load(module, *args, **kwargs)
+        if len(module.execs) != before:
+            log.loads.append((log.phase, module.name))  # list.append: safe from the pool's threads
+        return out
+
+    original_compile = precompile.compile_modules
+
+    def compile_modules(*args, **kwargs):
+        log.phase = "precompile"
+        try:
+            return original_compile(*args, **kwargs)
+        finally:
+            log.phase = "after"  # the env's first reset and its steps
+
+    monkeypatch.setattr(wctx.Module, "load", load)
+    monkeypatch.setattr(precompile, "compile_modules", compile_modules)
+    return log
+
+
+def test_env_with_parallel_precompile_steps_like_a_lazily_compiled_one(device, monkeypatch):
+    # Earlier tests of this process have loaded the env's modules already, which would make every
+    # load below a no-op: unload them all, so the precompile must load each one again and a module
+    # it missed would be loaded (from the disk cache, or built) by the first reset or step.
+    import warp._src.context as wctx
+
+    for module in list(wctx.user_modules.values()):
+        module.unload()
+    log = _watch_module_loads(monkeypatch)
     eager = Go2Env(replace(small_cfg(4), **{"sim.compile_workers": 2}), device=device)
+    eager_rollout = _rollout(eager)  # the first reset ran in the constructor; six steps here
+    monkeypatch.undo()
+    late = [name for phase, name in log.loads if phase == "after"]
+    assert late == [], f"loaded after the parallel precompile: {sorted(set(late))}"
+    precompiled = [name for phase, name in log.loads if phase == "precompile"]
+    # The watch saw the pool load: at most one load per recorded (module, device, block_dim), fewer
+    # where building the model had loaded a module already.
+    assert 0 < len(precompiled) <= eager.startup_seconds["precompile_modules"]
+    lazy = Go2Env(replace(small_cfg(4), **{"sim.compile_workers": 1}), device=device)
     assert "precompile" not in lazy.startup_seconds
-    # the recorded set spans MuJoCo Warp's step and the project's kernels
-    assert eager.startup_seconds["precompile_modules"] > 30
-    assert torch.equal(_rollout(lazy), _rollout(eager))
+    assert torch.equal(_rollout(lazy), eager_rollout)
