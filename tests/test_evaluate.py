@@ -149,30 +149,199 @@ def test_tiny_evaluation_report_files(tiny_report, tmp_path):
         assert f.read().startswith("TABLE I")
 
 
-def test_trials_beyond_num_envs_repeat_the_rollout(tmp_path):
-    """5 trials of 3 envs: two rollouts (the next seed), the second cut to 2 trials; a zero
-    command range (standing still) gives finite errors."""
+# ------------------------------------------------------------------------------------------------
+# A cell's numbers against the rollout's raw physics state
+
+
+def _recording_env_class(records: list, move=None) -> type:
+    """A Go2Env that keeps what an independent evaluation of its rollout needs: per step the
+    observation the policy acted on and its actions, then MuJoCo Warp's raw qpos / qvel and the
+    dones the step returned. move(env), if given, places robots before the first step."""
+
+    class RecordingEnv(Go2Env):
+        def __init__(self, cfg, device=None):
+            super().__init__(cfg, device)
+            self.rec = {"seed": cfg.seed, "spawn": self.d.qpos.numpy()[:, :3].copy()}
+            for key in ("obs", "actions", "qpos", "qvel", "done", "time_out"):
+                self.rec[key] = []
+            records.append(self.rec)
+            if move is not None:
+                move(self)
+
+        def step(self, actions):
+            self.rec["obs"].append(self.obs.clone())  # views the step overwrites
+            self.rec["actions"].append(actions.detach().clone())
+            obs, reward, done, extras = super().step(actions)
+            self.rec["qpos"].append(self.d.qpos.numpy().astype(np.float64))
+            self.rec["qvel"].append(self.d.qvel.numpy().astype(np.float64))
+            self.rec["done"].append(done.cpu().numpy().astype(bool))
+            self.rec["time_out"].append(extras["time_outs"].cpu().numpy().astype(bool))
+            return obs, reward, done, extras
+
+    return RecordingEnv
+
+
+def _reference_cell(rollouts, command_scale, grid: GridConfig, cols: int, platform_half: float) -> dict:
+    """A cell's metrics by the module docstring's definitions, pooled over (record, kept envs) pairs:
+    the base-frame velocity after each step from the free joint's qpos / qvel, the command from
+    the observation the policy acted on, and a trial counted up to (not including) its first
+    termination."""
+    from scipy.spatial.transform import Rotation
+
+    lx, ly = grid.tile_size
+    totals = dict(lin=0.0, ang=0.0, counted=0, off_platform=0, off_grid=0, trials=0, fell=0)
+    for rec, keep in rollouts:
+        qpos, qvel = np.stack(rec["qpos"])[:, keep], np.stack(rec["qvel"])[:, keep]
+        steps, n = qpos.shape[:2]
+        cmd = np.stack([o["policy"][:, :3].cpu().numpy() for o in rec["obs"]])[:, keep] / command_scale
+        base = Rotation.from_quat(qpos[..., 3:7].reshape(-1, 4), scalar_first=True)  # MuJoCo: w first
+        v = base.inv().apply(qvel[..., :3].reshape(-1, 3)).reshape(steps, n, 3)  # world -> base frame
+        wz = qvel[..., 5]  # a free joint's angular velocity is in the body frame already
+        assert not np.stack(rec["time_out"]).any()
+        terminated = np.stack(rec["done"])[:, keep]
+        counted = np.zeros((steps, n), dtype=bool)
+        for k in range(n):
+            ends = np.flatnonzero(terminated[:, k])
+            counted[: ends[0] if len(ends) else steps, k] = True
+        # every robot starts on the middle row, on its column's tile (rows along x, from 0)
+        spawn = rec["spawn"][keep]
+        assert (np.floor(spawn[:, 0] / lx) == ev.EVAL_ROWS // 2).all()
+        centre = np.stack([(np.floor(spawn[:, :2] / (lx, ly)) + 0.5) * (lx, ly)] * steps)
+        xy = qpos[..., :2]
+        off_platform = np.abs(xy - centre).max(axis=-1) > platform_half
+        off_grid = (xy < 0).any(axis=-1) | (xy[..., 0] > ev.EVAL_ROWS * lx) | (xy[..., 1] > cols * ly)
+        totals["lin"] += float((((v[..., :2] - cmd[..., :2]) ** 2).sum(-1) * counted).sum())
+        totals["ang"] += float((((wz - cmd[..., 2]) ** 2) * counted).sum())
+        totals["counted"] += int(counted.sum())
+        totals["off_platform"] += int((off_platform & counted).sum())
+        totals["off_grid"] += int((off_grid & counted).sum())
+        totals["trials"] += n
+        totals["fell"] += int(terminated.any(axis=0).sum())
+    c = totals["counted"]
+    return {
+        "lin_mse": totals["lin"] / c,
+        "ang_mse": totals["ang"] / c,
+        "fall_rate": totals["fell"] / totals["trials"],
+        "counted_steps": c,
+        "trials": totals["trials"],
+        "off_platform": totals["off_platform"] / c,
+        "off_grid": totals["off_grid"] / c,
+    }
+
+
+def _assert_cell_matches(cell: dict, ref: dict):
+    assert (cell["counted_steps"], cell["trials"]) == (ref["counted_steps"], ref["trials"])
+    for key in ("lin_mse", "ang_mse", "fall_rate", "off_platform", "off_grid"):
+        assert cell[key] == pytest.approx(ref[key], rel=1e-5, abs=1e-9), key
+
+
+def _reference_actor(path: str):
+    """The checkpoint's actor rebuilt from its weights, run below through rsl-rl's deterministic
+    output (the mean action, no sampling)."""
+    saved = torch.load(path, weights_only=False, map_location="cpu")
+    actor, _ = build_actor(apply_variant(TrainConfig(variant=saved["config"]["variant"])))
+    actor.load_state_dict(saved["actor_state_dict"])
+    return actor.eval()
+
+
+def _onto_the_border_tilted_and_centred(env):
+    """Robot 0 onto the flat border past its column's outer edge (steps off the grid to count);
+    robot 1 rolled by 0.9 rad, just short of the 1 rad tilt limit and raised clear of the ground,
+    so that it topples after a few counted steps (a fall to exclude); robot 2 to its tile's centre,
+    at its height over the terrain (steps on the platform)."""
+    from scipy.spatial.transform import Rotation
+
+    q = env.d.qpos.numpy().copy()
+    size = np.asarray(env.cfg.terrain.grid.tile_size)
+    assert q[0, 1] < size[1]  # env 0 is on column 0 (envs fill the columns in order)
+    q[0, 1] = -0.3
+    centre = (np.floor(q[2, :2] / size) + 0.5) * size
+    ground = env.scene.grid.height_at(np.array([q[2, 0], centre[0]]), np.array([q[2, 1], centre[1]]))
+    q[2, :3] = (*centre, q[2, 2] + ground[1] - ground[0])
+    rolled = Rotation.from_quat(q[1, 3:7], scalar_first=True) * Rotation.from_rotvec([0.9, 0.0, 0.0])
+    q[1, 3:7] = rolled.as_quat(scalar_first=True)
+    q[1, 2] += 0.1
+    env.d.qpos.assign(q)
+
+
+def test_a_cell_is_the_rollouts_tracking_error_from_the_physics_state(tmp_path, monkeypatch):
+    """evaluate's cell against the definitions applied to the same rollout's raw MuJoCo Warp state:
+    which velocities, commands and steps it counts, its fall rate and its platform / border shares.
+    The slope platform is cut to 1 m so that the 3 m spawn square lies mostly off it."""
+    types = TINY_GRID.types
+    grid = dataclasses.replace(
+        TINY_GRID, types=dataclasses.replace(types, slope=dataclasses.replace(types.slope, platform=1.0))
+    )
+    path = _checkpoint(tmp_path, "ppo")
+    records = []
+    monkeypatch.setattr("gimwarp.env.Go2Env", _recording_env_class(records, _onto_the_border_tilted_and_centred))
+    steps = 50
+    report = ev.evaluate(
+        [path],
+        num_envs=6,
+        steps=steps,
+        seed=3,
+        terrains=("slopes",),
+        ranges=("combined_2_2",),
+        cols=2,
+        grid=grid,
+        verbose=False,
+    )
+    (cell,) = report["results"]
+    (rec,) = records
+    assert rec["seed"] == 3  # the tool's seed, not the checkpoint's training seed
+    actor = _reference_actor(path)
+    with torch.inference_mode():
+        for obs, actions in zip(rec["obs"], rec["actions"], strict=True):
+            torch.testing.assert_close(actions, actor(obs, stochastic_output=False), rtol=1e-6, atol=1e-6)
+    cmd_scale = np.asarray(apply_variant(TrainConfig(variant="ppo")).env.observations.command_scale)
+    ref = _reference_cell([(rec, slice(None))], cmd_scale, grid, cols=2, platform_half=0.5)
+    _assert_cell_matches(cell, ref)
+    # The test can tell: some trials fall and some steps lie on the platform, off it and off the grid.
+    assert 0.0 < ref["fall_rate"] < 1.0 and 0.0 < ref["off_platform"] < 1.0 and ref["off_grid"] > 0.0
+    done = np.stack(rec["done"])
+    assert done[:, 1].any() and np.argmax(done[:, 1]) > 0  # the tilted robot counts a few steps first
+    # Commands: drawn from the range, held for 25 steps (0.5 s) then redrawn.
+    cmd = np.stack([o["policy"][:, :3].cpu().numpy() for o in rec["obs"]]) / cmd_scale
+    standing = ~done.any(axis=0)
+    assert standing.any()
+    held = cmd[:, standing]
+    np.testing.assert_allclose(held[:25], np.broadcast_to(held[0], held[:25].shape), atol=1e-6)
+    np.testing.assert_allclose(held[25:], np.broadcast_to(held[25], held[25:].shape), atol=1e-6)
+    assert (np.abs(held[0] - held[25]) > 1e-3).all()
+    assert np.abs(cmd).max() <= 2.0 + 1e-6
+
+
+def test_trials_beyond_num_envs_repeat_the_rollout(tmp_path, monkeypatch):
+    """5 trials of 3 envs: two rollouts (the next seed), the second cut to 2 trials, pooled into one
+    cell; a zero command range (standing still) makes the errors the robots' own drift."""
     path = _checkpoint(tmp_path, "ppo")
     zero = ev.CommandRange(0.0, 0.0, "Combined", "zero")
-    ev.RANGES["zero_test"] = zero
-    try:
-        report = ev.evaluate(
-            [path],
-            num_envs=3,
-            trials=5,
-            steps=10,
-            terrains=("discrete",),
-            ranges=("zero_test",),
-            cols=1,
-            grid=TINY_GRID,
-            verbose=False,
-        )
-    finally:
-        del ev.RANGES["zero_test"]
+    records = []
+    monkeypatch.setattr("gimwarp.env.Go2Env", _recording_env_class(records))
+    monkeypatch.setitem(ev.RANGES, "zero_test", zero)
+    report = ev.evaluate(
+        [path],
+        num_envs=3,
+        trials=5,
+        steps=10,
+        terrains=("discrete",),
+        ranges=("zero_test",),
+        cols=1,
+        grid=TINY_GRID,
+        verbose=False,
+    )
     (cell,) = report["results"]
-    assert cell["trials"] == 5  # two rollouts of 3 envs, the last one cut to 2
     assert report["settings"]["repeats"] == 2
-    assert cell["lin_mse"] > 0.0 and math.isfinite(cell["ang_mse"])
+    assert [r["seed"] for r in records] == [1, 2]  # --seed, then --seed + 1
+    cmd_scale = np.asarray(apply_variant(TrainConfig(variant="ppo")).env.observations.command_scale)
+    half = TINY_GRID.types.discrete.platform / 2
+    # the cut rollout keeps envs 0 and 1 of 3 (floor(i * 3 / 2): evenly spread over the columns)
+    rollouts = [(records[0], slice(None)), (records[1], [0, 1])]
+    ref = _reference_cell(rollouts, cmd_scale, TINY_GRID, cols=1, platform_half=half)
+    assert ref["trials"] == 5
+    _assert_cell_matches(cell, ref)
+    assert ref["lin_mse"] > 0.0  # the robots do drift: the pooled means can tell the rollouts apart
 
 
 @pytest.mark.parametrize("num_envs, keep, cols", [(8, 3, 4), (3000, 1096, 4), (6, 2, 2), (5, 5, 2)])
