@@ -274,7 +274,8 @@ def test_a_cell_is_the_rollouts_tracking_error_from_the_physics_state(tmp_path, 
     )
     path = _checkpoint(tmp_path, "ppo")
     records = []
-    monkeypatch.setattr("gimwarp.env.Go2Env", _recording_env_class(records, _onto_the_border_tilted_and_centred))
+    recording = _recording_env_class(records, _onto_the_border_tilted_and_centred)
+    monkeypatch.setattr("gimwarp.env.Go2Env", recording)
     steps = 50
     report = ev.evaluate(
         [path],

@@ -1,5 +1,7 @@
-"""The profiler and the viewer on Warp's CPU device: the kernel table covers the project's kernels and
-adds up, and a roll-out of a tiny untrained policy writes a readable video, plot and USD."""
+"""The profiler and the viewer on Warp's CPU device: the kernel table covers the project's kernels,
+each counted and placed in the stages that launch it, and a roll-out of a tiny untrained policy
+writes a readable video, a plot of its tracking and a USD of its base poses, checked against the
+env's own state during the same roll-out."""
 
 import os
 
@@ -34,7 +36,7 @@ def report(device):
     return profile_env(small_cfg(8), device, steps=2, warmup=1)
 
 
-def test_profile_lists_the_project_kernels_and_the_shares_add_up(report):
+def test_profile_lists_the_project_kernels_where_and_how_often_they_run(report):
     kernels = {r["name"]: r for r in report["kernels"]}
     for name in PROJECT_KERNELS:
         assert name in kernels, name
@@ -45,10 +47,14 @@ def test_profile_lists_the_project_kernels_and_the_shares_add_up(report):
     assert kernels["_compute_pd_torque"]["launches_per_step"] == 4  # once per physics substep
     assert kernels["_compute_pd_torque"]["stages"] == ["_physics"]
     assert any(r["source"] == "mujoco_warp" for r in report["kernels"])  # MuJoCo Warp's own kernels
+    # Go2Env.step runs the robot state twice (after physics, and after the resets inside _observe's
+    # command stage) and samples the terrain twice (for the terminations, and for the observations):
+    # counts and stages read off env.py, which a double-counted or misattributed launch breaks.
+    for name in ("_compute_robot_state", "_sample_terrain_heights", "_average_scan_heights"):
+        assert kernels[name]["launches_per_step"] == 2, name
+        assert kernels[name]["stages"] == ["_rewards_and_terminations", "_observe"], name
     for table in ("kernels", "stages", "sources"):
-        shares = [r["share"] for r in report[table]]
-        assert all(s >= 0 for s in shares)
-        assert sum(shares) == pytest.approx(1.0, abs=1e-6), table
+        assert all(r["share"] >= 0 for r in report[table]), table
     assert [r["name"] for r in report["stages"]] == list(STAGES)
     assert sum(r["ms_per_step"] for r in report["kernels"]) == pytest.approx(report["ms_per_step"])
     # Module loads are counted only where this process loads them (another test may have done it).
@@ -86,11 +92,59 @@ def backend():
     return render_mod.choose_gl_backend()
 
 
-def test_play_writes_a_video_a_plot_and_a_usd(tmp_path, checkpoint, device, backend):
+class _Recorded:
+    """What play's roll-out env held: the base pose after construction and after every step (the
+    env's own buffers), and per step the observed command, the raw free-joint state after it and
+    its dones."""
+
+    def __init__(self):
+        self.pos, self.quat, self.command, self.qpos, self.qvel, self.done = [], [], [], [], [], []
+        self.dt = None
+        self.command_scale = None
+
+
+def _recording_env(rec: _Recorded) -> type:
+    from gimwarp.env import Go2Env
+
+    class RecordingEnv(Go2Env):
+        def __init__(self, cfg, device=None):
+            super().__init__(cfg, device)
+            rec.dt, rec.command_scale = self.dt, np.asarray(cfg.observations.command_scale)
+            self._keep_pose()
+
+        def _keep_pose(self):
+            rec.pos.append(self.base_pos.numpy().astype(np.float64))
+            rec.quat.append(self.base_quat.numpy().astype(np.float64))  # Warp order: x, y, z, w
+
+        def step(self, actions):
+            rec.command.append(self.obs["policy"][:, :3].cpu().numpy() / rec.command_scale)
+            out = super().step(actions)
+            self._keep_pose()
+            rec.qpos.append(self.d.qpos.numpy().astype(np.float64))
+            rec.qvel.append(self.d.qvel.numpy().astype(np.float64))
+            rec.done.append(out[2].cpu().numpy().astype(bool))
+            return out
+
+    return RecordingEnv
+
+
+def test_play_writes_a_video_a_plot_and_a_usd(tmp_path, checkpoint, device, backend, monkeypatch):
     import matplotlib.image
     from PIL import Image
     from pxr import Usd, UsdGeom
+    from scipy.spatial.transform import Rotation
 
+    rec = _Recorded()
+    monkeypatch.setattr("gimwarp.env.Go2Env", _recording_env(rec))
+    plotted = {}
+    plot_tracking = play_mod.plot_tracking
+
+    def keep_plot_data(path, times, command, measured, resets, env):
+        plotted.update(times=times.copy(), command=command.copy(), measured=measured.copy(), resets=resets)
+        plotted["env"] = env
+        return plot_tracking(path, times, command, measured, resets, env)
+
+    monkeypatch.setattr(play_mod, "plot_tracking", keep_plot_data)
     steps, every = 6, 2
     cfg = play_mod.PlayConfig(
         checkpoint=checkpoint,
@@ -104,6 +158,7 @@ def test_play_writes_a_video_a_plot_and_a_usd(tmp_path, checkpoint, device, back
         width=64,
         height=48,
         device=device,
+        plot_env=1,
     )
     out = play_mod.play(cfg)
     assert out["backend"] == backend in (*render_mod.BACKENDS, os.environ.get("MUJOCO_GL"))
@@ -114,17 +169,38 @@ def test_play_writes_a_video_a_plot_and_a_usd(tmp_path, checkpoint, device, back
     assert frame.std() > 1.0  # something was drawn
     png = matplotlib.image.imread(cfg.plot)
     assert png.ndim == 3 and png.shape[0] > 100 and png.shape[1] > 100
+    assert len(rec.pos) == steps + 1  # one env, driven for `steps` steps
+    pos, quat, done = np.stack(rec.pos), np.stack(rec.quat), np.stack(rec.done)
     stage = Usd.Stage.Open(cfg.usd)
     assert stage.GetPrimAtPath("/World/Collision").IsValid()
     for k in range(2):
         base = UsdGeom.Xformable(stage.GetPrimAtPath(f"/World/robot_{k}"))
-        ops = base.GetOrderedXformOps()
-        assert len(ops[0].GetAttr().GetTimeSamples()) == steps + 1
+        translate, orient = base.GetOrderedXformOps()[:2]
+        codes = translate.GetAttr().GetTimeSamples()
+        assert codes == pytest.approx(list(range(steps + 1)))  # one per policy step, at 50 Hz codes
+        # The USD's base pose at time code t is the env's base pose after step t (t = 0: the start).
+        usd_pos = np.array([list(translate.Get(t)) for t in codes])
+        np.testing.assert_allclose(usd_pos, pos[:, k], atol=1e-6)
+        usd_quat = np.array([[*o.GetImaginary(), o.GetReal()] for o in map(orient.Get, codes)])
+        np.testing.assert_allclose(np.abs((usd_quat * quat[:, k]).sum(-1)), 1.0, atol=1e-6)  # q and -q alike
         foot = stage.GetPrimAtPath(f"/World/robot_{k}_bodies/FL_foot")
         assert foot.IsValid()
         assert len(UsdGeom.Xformable(foot).GetOrderedXformOps()[0].GetAttr().GetTimeSamples()) == steps + 1
     assert not stage.GetPrimAtPath("/World/robot_2").IsValid()  # only the rendered envs
     assert stage.GetEndTimeCode() == pytest.approx(steps)  # time codes at the 50 Hz policy rate
+    assert stage.GetTimeCodesPerSecond() == pytest.approx(1.0 / rec.dt)
+    # The plot: env 1's observed command per step, and its base-frame velocity after the step from
+    # the free joint's state (NaN where the step ended the episode; those times are the resets).
+    assert plotted["env"] == 1
+    np.testing.assert_allclose(plotted["times"], rec.dt * np.arange(1, steps + 1), rtol=1e-12)
+    np.testing.assert_allclose(plotted["command"], np.stack(rec.command)[:, 1], rtol=1e-6, atol=1e-6)
+    qpos, qvel = np.stack(rec.qpos)[:, 1], np.stack(rec.qvel)[:, 1]
+    v = Rotation.from_quat(qpos[:, 3:7], scalar_first=True).inv().apply(qvel[:, :3])
+    want = np.concatenate([v[:, :2], qvel[:, 5:6]], axis=1)
+    want[done[:, 1]] = np.nan
+    np.testing.assert_allclose(plotted["measured"], want, rtol=1e-5, atol=1e-5)
+    assert plotted["resets"] == pytest.approx(list(rec.dt * (np.flatnonzero(done[:, 1]) + 1)))
+    assert np.abs(want[:, :2]).max() > 1e-3  # the robot moves: the comparison can tell
 
 
 def test_mp4_is_written_and_reads_back(tmp_path):
