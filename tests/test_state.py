@@ -199,27 +199,49 @@ def _contact_states(mjm) -> tuple[np.ndarray, np.ndarray]:
     return qpos.astype(np.float32).astype(np.float64), np.zeros((len(qpos), mjm.nv))
 
 
+def _reference_flags(num_worlds, role, contacts):
+    """(feet, base, leg) flags in numpy from (world, geom 0, geom 1, dist) contacts: a contact at
+    dist <= 0 flags the larger role of its two geoms."""
+    feet = np.zeros((num_worlds, 4), np.int32)
+    base = np.zeros(num_worlds, np.int32)
+    leg = np.zeros(num_worlds, np.int32)
+    for w, g0, g1, dist in contacts:
+        if dist > 0:
+            continue
+        r = max(role[g0], role[g1])
+        if 0 <= r < 4:
+            feet[w, r] = 1
+        elif r == int(GEOM_ROLE_BASE):
+            base[w] = 1
+        elif r >= int(GEOM_ROLE_LEG):
+            leg[w] |= 1 << (r - int(GEOM_ROLE_LEG))
+    return feet, base, leg
+
+
 def _mujoco_flags(mjm, qpos, role):
+    """The reference flags of C MuJoCo's contacts in each state, and every contact's dist."""
     mjd = mujoco.MjData(mjm)
-    feet = np.zeros((len(qpos), 4), np.int32)
-    base = np.zeros(len(qpos), np.int32)
-    leg = np.zeros(len(qpos), np.int32)
-    dist = []
+    contacts = []
     for w, q in enumerate(qpos):
         mjd.qpos[:] = q
         mujoco.mj_forward(mjm, mjd)
-        for c in mjd.contact[: mjd.ncon]:
-            dist.append(c.dist)
-            if c.dist > 0:
-                continue
-            r = max(role[c.geom[0]], role[c.geom[1]])
-            if 0 <= r < 4:
-                feet[w, r] = 1
-            elif r == int(GEOM_ROLE_BASE):
-                base[w] = 1
-            elif r >= int(GEOM_ROLE_LEG):
-                leg[w] |= 1 << (r - int(GEOM_ROLE_LEG))
-    return feet, base, leg, np.array(dist)
+        contacts += [(w, c.geom[0], c.geom[1], c.dist) for c in mjd.contact[: mjd.ncon]]
+    dist = np.array([c[3] for c in contacts])
+    return (*_reference_flags(len(qpos), role, contacts), dist)
+
+
+def _launch_contact_flags(role, nacon, d, out) -> None:
+    """contact_flags on MuJoCo Warp data `d`'s contacts, the first nacon of them, into `out`."""
+    contact_flags(
+        wp.array(role, dtype=int),
+        nacon,
+        d.contact.dist,
+        d.contact.geom,
+        d.contact.worldid,
+        out["foot_contact"],
+        out["base_contact"],
+        out["leg_contact"],
+    )
 
 
 def test_contact_flags_match_mujoco_contacts(mjm, device):
@@ -241,16 +263,7 @@ def test_contact_flags_match_mujoco_contacts(mjm, device):
     with wp.ScopedDevice(device):
         _, d = _warp_data(mjm, qpos, qvel)
         out = _run_robot_state(mjm, d, n)
-        contact_flags(
-            wp.array(role, dtype=int),
-            d.nacon,
-            d.contact.dist,
-            d.contact.geom,
-            d.contact.worldid,
-            out["foot_contact"],
-            out["base_contact"],
-            out["leg_contact"],
-        )
+        _launch_contact_flags(role, d.nacon, d, out)
         assert d.nacon.numpy()[0] > 0
         np.testing.assert_array_equal(out["foot_contact"].numpy(), feet)
         np.testing.assert_array_equal(out["base_contact"].numpy(), base)
@@ -304,16 +317,7 @@ def test_contact_inside_the_margin_is_not_a_touch(device):
     with wp.ScopedDevice(device):
         _, d = _warp_data(mjm, qpos, qvel)
         out = _run_robot_state(mjm, d, len(qpos))
-        contact_flags(
-            wp.array(role, dtype=int),
-            d.nacon,
-            d.contact.dist,
-            d.contact.geom,
-            d.contact.worldid,
-            out["foot_contact"],
-            out["base_contact"],
-            out["leg_contact"],
-        )
+        _launch_contact_flags(role, d.nacon, d, out)
         # MuJoCo Warp's list holds the hovering contact too, so the kernel does meet a dist > 0 entry
         n = d.nacon.numpy()[0]
         geom, dist = np.sort(d.contact.geom.numpy()[:n], axis=1), d.contact.dist.numpy()[:n]
@@ -334,18 +338,7 @@ def test_only_the_first_nacon_contacts_count(mjm, device):
     n = len(qpos)
 
     def replay(geom, dist, world):
-        feet, base, leg = np.zeros((n, 4), np.int32), np.zeros(n, np.int32), np.zeros(n, np.int32)
-        for (g0, g1), dd, w in zip(geom, dist, world, strict=True):
-            r = max(role[g0], role[g1])
-            if dd > 0:
-                continue
-            if 0 <= r < 4:
-                feet[w, r] = 1
-            elif r == int(GEOM_ROLE_BASE):
-                base[w] = 1
-            elif r >= int(GEOM_ROLE_LEG):
-                leg[w] |= 1 << (r - int(GEOM_ROLE_LEG))
-        return feet, base, leg
+        return _reference_flags(n, role, zip(world, geom[:, 0], geom[:, 1], dist, strict=True))
 
     with wp.ScopedDevice(device):
         _, d = _warp_data(mjm, qpos, qvel)
@@ -357,15 +350,6 @@ def test_only_the_first_nacon_contacts_count(mjm, device):
             # the entries from count to total would raise flags the first count do not
             assert any((a != b).any() for a, b in zip(part, full, strict=True))
             out = _run_robot_state(mjm, d, n)
-            contact_flags(
-                wp.array(role, dtype=int),
-                wp.array([count], dtype=int),
-                d.contact.dist,
-                d.contact.geom,
-                d.contact.worldid,
-                out["foot_contact"],
-                out["base_contact"],
-                out["leg_contact"],
-            )
+            _launch_contact_flags(role, wp.array([count], dtype=int), d, out)
             for got, want in zip(("foot_contact", "base_contact", "leg_contact"), part, strict=True):
                 np.testing.assert_array_equal(out[got].numpy(), want)
