@@ -17,6 +17,7 @@ from gimwarp.export import build_actor
 from gimwarp.train_config import TrainConfig, apply_variant
 from terrains import generators as gen
 from terrains.grid import GridConfig, build_grid, column_types
+from tests.recording import recording_env_class
 
 TINY_GRID = GridConfig(tile_size=(4.0, 4.0), border=2.0, resolution=0.1)
 """Small tiles for fast env builds (the training types' parameters are unchanged)."""
@@ -153,34 +154,6 @@ def test_tiny_evaluation_report_files(tiny_report, tmp_path):
 # A cell's numbers against the rollout's raw physics state
 
 
-def _recording_env_class(records: list, move=None) -> type:
-    """A Go2Env that keeps what an independent evaluation of its rollout needs: per step the
-    observation the policy acted on and its actions, then MuJoCo Warp's raw qpos / qvel and the
-    dones the step returned. move(env), if given, places robots before the first step."""
-
-    class RecordingEnv(Go2Env):
-        def __init__(self, cfg, device=None):
-            super().__init__(cfg, device)
-            self.rec = {"seed": cfg.seed, "spawn": self.d.qpos.numpy()[:, :3].copy()}
-            for key in ("obs", "actions", "qpos", "qvel", "done", "time_out"):
-                self.rec[key] = []
-            records.append(self.rec)
-            if move is not None:
-                move(self)
-
-        def step(self, actions):
-            self.rec["obs"].append(self.obs.clone())  # views the step overwrites
-            self.rec["actions"].append(actions.detach().clone())
-            obs, reward, done, extras = super().step(actions)
-            self.rec["qpos"].append(self.d.qpos.numpy().astype(np.float64))
-            self.rec["qvel"].append(self.d.qvel.numpy().astype(np.float64))
-            self.rec["done"].append(done.cpu().numpy().astype(bool))
-            self.rec["time_out"].append(extras["time_outs"].cpu().numpy().astype(bool))
-            return obs, reward, done, extras
-
-    return RecordingEnv
-
-
 def _reference_cell(rollouts, command_scale, grid: GridConfig, cols: int, platform_half: float) -> dict:
     """A cell's metrics by the module docstring's definitions, pooled over (record, kept envs) pairs:
     the base-frame velocity after each step from the free joint's qpos / qvel, the command from
@@ -274,7 +247,7 @@ def test_a_cell_is_the_rollouts_tracking_error_from_the_physics_state(tmp_path, 
     )
     path = _checkpoint(tmp_path, "ppo")
     records = []
-    recording = _recording_env_class(records, _onto_the_border_tilted_and_centred)
+    recording = recording_env_class(records, _onto_the_border_tilted_and_centred)
     monkeypatch.setattr("gimwarp.env.Go2Env", recording)
     steps = 50
     report = ev.evaluate(
@@ -319,7 +292,7 @@ def test_trials_beyond_num_envs_repeat_the_rollout(tmp_path, monkeypatch):
     path = _checkpoint(tmp_path, "ppo")
     zero = ev.CommandRange(0.0, 0.0, "Combined", "zero")
     records = []
-    monkeypatch.setattr("gimwarp.env.Go2Env", _recording_env_class(records))
+    monkeypatch.setattr("gimwarp.env.Go2Env", recording_env_class(records))
     monkeypatch.setitem(ev.RANGES, "zero_test", zero)
     report = ev.evaluate(
         [path],

@@ -12,6 +12,7 @@ from gimwarp import play as play_mod
 from gimwarp import profile as profile_mod
 from gimwarp import render as render_mod
 from gimwarp.profile import STAGES, format_report, profile_env
+from tests.recording import recording_env_class
 from tests.test_env import small_cfg
 from tests.tiny_training import tiny_checkpoint
 
@@ -92,50 +93,14 @@ def backend():
     return render_mod.choose_gl_backend()
 
 
-class _Recorded:
-    """What play's roll-out env held: the base pose after construction and after every step (the
-    env's own buffers), and per step the observed command, the raw free-joint state after it and
-    its dones."""
-
-    def __init__(self):
-        self.pos, self.quat, self.command, self.qpos, self.qvel, self.done = [], [], [], [], [], []
-        self.dt = None
-        self.command_scale = None
-
-
-def _recording_env(rec: _Recorded) -> type:
-    from gimwarp.env import Go2Env
-
-    class RecordingEnv(Go2Env):
-        def __init__(self, cfg, device=None):
-            super().__init__(cfg, device)
-            rec.dt, rec.command_scale = self.dt, np.asarray(cfg.observations.command_scale)
-            self._keep_pose()
-
-        def _keep_pose(self):
-            rec.pos.append(self.base_pos.numpy().astype(np.float64))
-            rec.quat.append(self.base_quat.numpy().astype(np.float64))  # Warp order: x, y, z, w
-
-        def step(self, actions):
-            rec.command.append(self.obs["policy"][:, :3].cpu().numpy() / rec.command_scale)
-            out = super().step(actions)
-            self._keep_pose()
-            rec.qpos.append(self.d.qpos.numpy().astype(np.float64))
-            rec.qvel.append(self.d.qvel.numpy().astype(np.float64))
-            rec.done.append(out[2].cpu().numpy().astype(bool))
-            return out
-
-    return RecordingEnv
-
-
 def test_play_writes_a_video_a_plot_and_a_usd(tmp_path, checkpoint, device, backend, monkeypatch):
     import matplotlib.image
     from PIL import Image
     from pxr import Usd, UsdGeom
     from scipy.spatial.transform import Rotation
 
-    rec = _Recorded()
-    monkeypatch.setattr("gimwarp.env.Go2Env", _recording_env(rec))
+    records = []
+    monkeypatch.setattr("gimwarp.env.Go2Env", recording_env_class(records))
     plotted = {}
     plot_tracking = play_mod.plot_tracking
 
@@ -169,8 +134,10 @@ def test_play_writes_a_video_a_plot_and_a_usd(tmp_path, checkpoint, device, back
     assert frame.std() > 1.0  # something was drawn
     png = matplotlib.image.imread(cfg.plot)
     assert png.ndim == 3 and png.shape[0] > 100 and png.shape[1] > 100
-    assert len(rec.pos) == steps + 1  # one env, driven for `steps` steps
-    pos, quat, done = np.stack(rec.pos), np.stack(rec.quat), np.stack(rec.done)
+    (rec,) = records  # one env, driven for `steps` steps
+    assert len(rec["base_pos"]) == steps + 1
+    pos, quat, done = np.stack(rec["base_pos"]), np.stack(rec["base_quat"]), np.stack(rec["done"])
+    command = np.stack([o["policy"][:, :3].cpu().numpy() for o in rec["obs"]]) / rec["command_scale"]
     stage = Usd.Stage.Open(cfg.usd)
     assert stage.GetPrimAtPath("/World/Collision").IsValid()
     for k in range(2):
@@ -188,18 +155,18 @@ def test_play_writes_a_video_a_plot_and_a_usd(tmp_path, checkpoint, device, back
         assert len(UsdGeom.Xformable(foot).GetOrderedXformOps()[0].GetAttr().GetTimeSamples()) == steps + 1
     assert not stage.GetPrimAtPath("/World/robot_2").IsValid()  # only the rendered envs
     assert stage.GetEndTimeCode() == pytest.approx(steps)  # time codes at the 50 Hz policy rate
-    assert stage.GetTimeCodesPerSecond() == pytest.approx(1.0 / rec.dt)
+    assert stage.GetTimeCodesPerSecond() == pytest.approx(1.0 / rec["dt"])
     # The plot: env 1's observed command per step, and its base-frame velocity after the step from
     # the free joint's state (NaN where the step ended the episode; those times are the resets).
     assert plotted["env"] == 1
-    np.testing.assert_allclose(plotted["times"], rec.dt * np.arange(1, steps + 1), rtol=1e-12)
-    np.testing.assert_allclose(plotted["command"], np.stack(rec.command)[:, 1], rtol=1e-6, atol=1e-6)
-    qpos, qvel = np.stack(rec.qpos)[:, 1], np.stack(rec.qvel)[:, 1]
+    np.testing.assert_allclose(plotted["times"], rec["dt"] * np.arange(1, steps + 1), rtol=1e-12)
+    np.testing.assert_allclose(plotted["command"], command[:, 1], rtol=1e-6, atol=1e-6)
+    qpos, qvel = np.stack(rec["qpos"])[:, 1], np.stack(rec["qvel"])[:, 1]
     v = Rotation.from_quat(qpos[:, 3:7], scalar_first=True).inv().apply(qvel[:, :3])
     want = np.concatenate([v[:, :2], qvel[:, 5:6]], axis=1)
     want[done[:, 1]] = np.nan
     np.testing.assert_allclose(plotted["measured"], want, rtol=1e-5, atol=1e-5)
-    assert plotted["resets"] == pytest.approx(list(rec.dt * (np.flatnonzero(done[:, 1]) + 1)))
+    assert plotted["resets"] == pytest.approx(list(rec["dt"] * (np.flatnonzero(done[:, 1]) + 1)))
     assert np.abs(want[:, :2]).max() > 1e-3  # the robot moves: the comparison can tell
 
 
