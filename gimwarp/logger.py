@@ -11,6 +11,11 @@ With no sync in the rollout, rsl-rl's collection clock would stop when the host 
 step's kernels, and the device's remaining work would count as learning time. The last step of
 each rollout therefore waits for the device: one sync per iteration, and Perf/collection_time and
 Perf/learning_time split where the device's work does.
+
+rsl-rl's running totals (training time and env steps: "Time elapsed", "Total steps" and the
+Train/*/time curves) start at 0 in every process; a run trained in resumed chunks would restart
+them with each chunk. Checkpoints carry them (`totals_state`), and the ETA is taken over all the
+iterations they cover.
 """
 
 from __future__ import annotations
@@ -29,6 +34,23 @@ class DeviceLogger(Logger):
         # finished episodes this iteration: (return sum, length sum, count)
         self._finished = torch.zeros(3, dtype=torch.float64, device=self.device)
         self._rollout_steps = 0
+        self.timed_iterations = 0
+        """Iterations whose time tot_time holds (this process's and those of the checkpoint it
+        resumed from)."""
+
+    def totals_state(self) -> dict:
+        """The running totals, for a checkpoint."""
+        return {
+            "tot_time": self.tot_time,
+            "tot_timesteps": self.tot_timesteps,
+            "iterations": self.timed_iterations,
+        }
+
+    def load_totals_state(self, state: dict) -> None:
+        """Go on from a checkpoint's totals (`totals_state`)."""
+        self.tot_time = float(state["tot_time"])
+        self.tot_timesteps = int(state["tot_timesteps"])
+        self.timed_iterations = int(state["iterations"])
 
     def process_env_step(self, rewards, dones, extras, intrinsic_rewards=None) -> None:
         if self.writer is None:
@@ -63,6 +85,10 @@ class DeviceLogger(Logger):
                 self.rewbuffer.append(total_return / count)
                 self.lenbuffer.append(total_length / count)
             self._finished.zero_()
+            # rsl-rl's ETA is tot_time / (it + 1 - start_it) per iteration: count from the first
+            # iteration tot_time holds, not from this process's first.
+            kwargs["start_it"] = kwargs["it"] - self.timed_iterations
+            self.timed_iterations += 1
         super().log(*args, **kwargs)
         if self.after_log is not None:
             self.after_log(kwargs["it"])

@@ -190,6 +190,7 @@ class GIMRunner(OnPolicyRunner):
                 "cur_episode_length": self.logger.cur_episode_length.cpu(),
             }
         saved["curriculum_state"] = self.env.curriculum_state_dict()
+        saved["logger_totals"] = self.logger.totals_state()
         saved["rng"] = rng_state()
         atomic_torch_save(saved, path)
         self.logger.save_model(path, self.current_learning_iteration)
@@ -214,6 +215,8 @@ class GIMRunner(OnPolicyRunner):
                     getattr(self.logger, k).copy_(v)
         elif "curriculum_state" in loaded:
             self.env.load_curriculum_state_dict(loaded["curriculum_state"])
+        if "logger_totals" in loaded:
+            self.logger.load_totals_state(loaded["logger_totals"])
         if "rng" in loaded:
             set_rng_state(loaded["rng"])
         return loaded.get("infos")

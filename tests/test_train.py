@@ -77,6 +77,11 @@ def test_resume_equals_an_uninterrupted_run(tmp_path):
     assert it_full == it_res == 3
     for k in p_full:
         assert torch.equal(p_full[k], p_res[k]), k
+    # rsl-rl's running totals go on across the resume: 4 iterations of 8 envs x 6 steps
+    totals = [torch.load(p, weights_only=False)["logger_totals"] for p in (full, part, resumed)]
+    assert totals[0]["tot_timesteps"] == totals[2]["tot_timesteps"] == 4 * 8 * 6
+    assert totals[0]["iterations"] == totals[2]["iterations"] == 4
+    assert totals[2]["tot_time"] > totals[1]["tot_time"] > 0
     # The logged metrics continue too: the first log after the resume covers only its own steps.
     scalars_full = read_scalars(str(tmp_path / "a" / "gimloco" / "run"))
     scalars_res = read_scalars(str(tmp_path / "c" / "gimloco" / "run"))
