@@ -34,6 +34,9 @@ class DeviceLogger(Logger):
         # finished episodes this iteration: (return sum, length sum, count)
         self._finished = torch.zeros(3, dtype=torch.float64, device=self.device)
         self._rollout_steps = 0
+        self.defer_abort = False
+        """The runner is stopping after a completed iteration and closes the writer itself, after
+        its last checkpoint: rsl-rl's abort on the way out is skipped."""
         self.timed_iterations = 0
         """Iterations whose time tot_time holds (this process's and those of the checkpoint it
         resumed from)."""
@@ -92,3 +95,7 @@ class DeviceLogger(Logger):
         super().log(*args, **kwargs)
         if self.after_log is not None:
             self.after_log(kwargs["it"])
+
+    def abort_logging_writer(self) -> None:
+        if not self.defer_abort:
+            super().abort_logging_writer()

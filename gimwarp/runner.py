@@ -145,9 +145,21 @@ class GIMRunner(OnPolicyRunner):
         try:
             super().learn(num_learning_iterations, init_at_random_ep_len)
         except _StopAfterIteration as stop:
-            if self.logger.writer is not None:
-                self.save(self.checkpoint_path())
-                self.logger.writer.flush()
+            # The writer is closed after the last save (an uploading writer such as W&B's takes no
+            # file once closed): as finished at the time limit, as interrupted after a signal.
+            self.logger.defer_abort = False
+            try:
+                if self.logger.writer is not None:
+                    self.save(self.checkpoint_path())
+                    if hasattr(self.logger.writer, "flush"):  # TensorBoard's; rsl-rl's LogWriters have none
+                        self.logger.writer.flush()
+            except BaseException:
+                self.logger.abort_logging_writer()
+                raise
+            if self.stop_signal is None:
+                self.logger.stop_logging_writer()
+            else:
+                self.logger.abort_logging_writer()
             print(f"{stop} after iteration {self.current_learning_iteration}")
 
     def _after_iteration(self, it: int) -> None:
@@ -159,6 +171,10 @@ class GIMRunner(OnPolicyRunner):
             stop = stop.to(self.device)
             torch.distributed.broadcast(stop, src=0)
         timed_out, signalled = stop.tolist()
+        if signalled or timed_out:
+            # rsl-rl's learn closes the writer as aborted on the way out; `learn` here saves
+            # first and then closes it.
+            self.logger.defer_abort = True
         if signalled:
             raise _StopAfterIteration(f"Stopped by signal {self.stop_signal}")
         if timed_out:

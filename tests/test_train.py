@@ -6,9 +6,11 @@ import json
 import numpy as np
 import pytest
 import torch
+from rsl_rl.utils.log_writer import LogWriter
 from tensordict import TensorDict
 
 import train
+from gimwarp.logger import DeviceLogger
 from gimwarp.tables import read_scalars
 from gimwarp.train_config import VARIANTS
 from tests.tiny_training import on_small_grid
@@ -132,6 +134,57 @@ def test_time_limit_stops_after_the_iteration_that_passes_it(tmp_path):
     assert (tmp_path / "gimloco" / "run" / "policy.onnx").is_file()
     resumed = train.main(_args(tmp_path / "c", max_iterations=2, resume=final))
     assert torch.load(resumed, weights_only=False)["iter"] == 2
+
+
+class _ClosingWriter(LogWriter):
+    """An uploading writer like rsl-rl's W&B one: no flush, and it takes nothing once closed."""
+
+    calls: list[str] = []
+
+    def __init__(self, log_dir):
+        self.closed = False
+
+    def _call(self, name):
+        assert not self.closed, f"{name} after the writer was closed"
+        _ClosingWriter.calls.append(name)
+
+    def add_scalar(self, tag, scalar_value, global_step):
+        self._call("add_scalar")
+
+    def save_model(self, model_path, it):
+        self._call(f"save_model {model_path.rsplit('/', 1)[-1]}")
+
+    def stop(self):
+        self._call("stop")
+        self.closed = True
+
+    def abort(self):
+        self._call("abort")
+        self.closed = True
+
+
+@pytest.mark.parametrize("how", ["time limit", "signal"])
+def test_a_planned_stop_uploads_its_last_checkpoint_then_closes_the_writer(tmp_path, monkeypatch, how):
+    """rsl-rl closes the writer as aborted when `learn` is left by an exception, before the stop's
+    checkpoint was saved: W&B would take no upload then (and has no flush). The last save comes
+    first; the time limit closes the run as finished, a signal as interrupted."""
+
+    def init_writer(self):
+        self.writer = _ClosingWriter(self.log_dir)
+
+    monkeypatch.setattr(DeviceLogger, "init_logging_writer", init_writer)
+    _ClosingWriter.calls = []
+    if how == "time limit":
+        train.main(_args(tmp_path, max_iterations=50, max_minutes=1e-3 / 60))
+        last, close = "model_0.pt", "stop"
+    else:
+        _signal_during(monkeypatch, tmp_path / "gimloco" / "run", iteration=1, step=3)
+        with pytest.raises(KeyboardInterrupt):
+            train.main(_args(tmp_path, max_iterations=50))
+        last, close = "model_1.pt", "abort"
+    calls = [c for c in _ClosingWriter.calls if c != "add_scalar"]
+    assert calls[-2:] == [f"save_model {last}", close]
+    assert calls.count("stop") + calls.count("abort") == 1
 
 
 def test_time_limit_eta():
