@@ -6,7 +6,9 @@ Every variant of docs/EVAL.md is a set of field overrides here (`apply_variant`)
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import math
+import os
 from dataclasses import dataclass, field
 
 import torch
@@ -130,7 +132,10 @@ class TrainConfig:
     save_interval: int = 50
     """Iterations between checkpoints (one more is written at the end and on Ctrl-C)."""
     logger: str = "tensorboard"
-    """rsl-rl writer: "tensorboard" (or "wandb" / "neptune" if installed)."""
+    """rsl-rl's log writer: "tensorboard", or "wandb" / "neptune" (TensorBoard's files as well,
+    plus the upload; each needs its package, Neptune also NEPTUNE_API_TOKEN and NEPTUNE_USERNAME)."""
+    log_project: str = "gimwarp"
+    """The W&B or Neptune project the run goes to (unused by "tensorboard")."""
     tf32_matmul: bool = False
     """Let CUDA float32 matmuls (the MLPs' linear layers) and cuDNN convolutions (the TCN's) run on
     TF32 tensor cores: 10-bit mantissa inputs, float32 accumulation. Off: both in full float32
@@ -172,11 +177,38 @@ def _check_dims(name: str, dims) -> None:
         raise _fail(name, dims, "a non-empty sequence of layer sizes, each an integer >= 1")
 
 
+_LOG_WRITERS = {
+    "wandb": ("WandbLogWriter", "wandb", ()),
+    "neptune": ("NeptuneLogWriter", "neptune", ("NEPTUNE_API_TOKEN", "NEPTUNE_USERNAME")),
+}
+"""TrainConfig.logger -> (rsl-rl's writer class, the package it imports, the environment it reads)."""
+
+
+def _check_logger(cfg: TrainConfig) -> None:
+    # rsl-rl builds the writer after the env: an unknown name or a missing package would end the
+    # run only once the simulator is up.
+    if cfg.logger == "tensorboard":
+        return
+    if cfg.logger not in _LOG_WRITERS:
+        raise _fail("logger", cfg.logger, "'tensorboard', 'wandb' or 'neptune'")
+    _, package, variables = _LOG_WRITERS[cfg.logger]
+    if importlib.util.find_spec(package) is None:
+        raise _fail(
+            "logger", cfg.logger, f"'tensorboard' here ({package!r} is not installed: pip install {package})"
+        )
+    unset = [v for v in variables if not os.environ.get(v)]
+    if unset:
+        raise _fail("logger", cfg.logger, f"'tensorboard' here ({' and '.join(unset)} not set)")
+    if not (isinstance(cfg.log_project, str) and cfg.log_project):
+        raise _fail("log_project", cfg.log_project, f"a non-empty project name for {cfg.logger}")
+
+
 def validate_train(cfg: TrainConfig) -> None:
     """Raise ValueError naming the first invalid field of `cfg` (env included) and what is allowed;
     everything is checked before any env or device work starts."""
     if cfg.variant not in VARIANTS:
         raise _fail("variant", cfg.variant, VARIANTS)
+    _check_logger(cfg)
     _check_int("num_steps_per_env", cfg.num_steps_per_env, 1)
     _check_int("max_iterations", cfg.max_iterations, 0)
     _check_int("save_interval", cfg.save_interval, 1)
@@ -226,6 +258,14 @@ def apply_variant(cfg: TrainConfig) -> TrainConfig:
     return cfg
 
 
+def _writer_cfg(cfg: TrainConfig) -> str | dict:
+    """rsl-rl's `logger` entry: its "tensorboard" string, or the class form of an uploading writer
+    (the plain "wandb" / "neptune" strings are deprecated in rsl-rl 5 and leave the project unset)."""
+    if cfg.logger == "tensorboard":
+        return "tensorboard"
+    return {"class_name": _LOG_WRITERS[cfg.logger][0], "project_name": cfg.log_project}
+
+
 def rsl_rl_config(cfg: TrainConfig, run_name: str = "") -> dict:
     """The dict rsl-rl's OnPolicyRunner takes, with gimwarp's classes resolved by name."""
     p, e = cfg.policy, cfg.estimator
@@ -261,7 +301,7 @@ def rsl_rl_config(cfg: TrainConfig, run_name: str = "") -> dict:
         "num_steps_per_env": cfg.num_steps_per_env,
         "save_interval": cfg.save_interval,
         "run_name": run_name,
-        "logger": cfg.logger,
+        "logger": _writer_cfg(cfg),
         "obs_groups": {"actor": list(_ACTOR_GROUPS[cfg.variant]), "critic": ["critic"]},
         "algorithm": algorithm,
         "actor": actor,

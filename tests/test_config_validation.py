@@ -112,6 +112,7 @@ def test_edge_values_are_accepted(changes):
         ("max_iterations", -1, ">= 0"),
         ("save_interval", 0, ">= 1"),
         ("variant", "gim", "gimloco"),
+        ("logger", "wandbb", "'tensorboard', 'wandb' or 'neptune'"),
     ],
 )
 def test_bad_train_values_name_their_field(field, value, allowed):
@@ -121,6 +122,44 @@ def test_bad_train_values_name_their_field(field, value, allowed):
         validate_train(cfg)
     with pytest.raises(ValueError, match=pattern):
         apply_variant(cfg)
+
+
+def test_an_uploading_writer_is_checked_before_any_work(monkeypatch):
+    """rsl-rl builds its writer after the env: a missing package or Neptune's unset credentials
+    would end the run once the simulator is up. Checked with the config instead."""
+    import importlib.util
+
+    from rsl_rl.utils import NeptuneLogWriter, WandbLogWriter
+    from rsl_rl.utils.utils import resolve_class
+
+    from gimwarp.train_config import rsl_rl_config
+
+    installed = {"wandb": False, "neptune": False}
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: object() if installed.get(name) else find_spec(name, *a)
+    )
+    monkeypatch.delenv("NEPTUNE_API_TOKEN", raising=False)
+    monkeypatch.setenv("NEPTUNE_USERNAME", "someone")
+    for name in ("wandb", "neptune"):
+        with pytest.raises(
+            ValueError, match=rf"TrainConfig\.logger = '{name}' .* not installed: pip install {name}"
+        ):
+            validate_train(replace(TrainConfig(), logger=name))
+        installed[name] = True
+    validate_train(replace(TrainConfig(), logger="wandb"))
+    with pytest.raises(ValueError, match=r"TrainConfig\.logger = 'neptune' .*NEPTUNE_API_TOKEN not set"):
+        validate_train(replace(TrainConfig(), logger="neptune"))
+    monkeypatch.setenv("NEPTUNE_API_TOKEN", "token")
+    validate_train(replace(TrainConfig(), logger="neptune"))
+    with pytest.raises(ValueError, match=r"TrainConfig\.log_project = ''"):
+        validate_train(replace(TrainConfig(), logger="wandb", log_project=""))
+    # rsl-rl gets the class form with the project (its plain strings are deprecated and leave the
+    # project unset), and resolves it to its own writers
+    for name, writer in (("wandb", WandbLogWriter), ("neptune", NeptuneLogWriter)):
+        logger_cfg = rsl_rl_config(replace(TrainConfig(), logger=name, log_project="go2"))["logger"]
+        assert resolve_class(logger_cfg) == (writer, {"project_name": "go2"})
+    assert rsl_rl_config(TrainConfig())["logger"] == "tensorboard"
 
 
 def test_train_validation_covers_the_env():
