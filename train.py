@@ -25,6 +25,7 @@ import warp as wp
 
 from gimwarp.config import replace, validate
 from gimwarp.config_io import apply_overrides, atomic_write_text, from_dict, git_commit, save_yaml, to_dict
+from gimwarp.device import resolve_device
 from gimwarp.train_config import VARIANTS, TrainConfig, apply_variant, rsl_rl_config, set_tf32
 
 
@@ -198,15 +199,6 @@ def run_folder(args: TrainArgs, cfg: TrainConfig) -> str:
         return os.path.dirname(os.path.abspath(args.resume))
     run_name = args.run_name or time.strftime("%Y-%m-%d_%H-%M-%S") + f"_seed{cfg.env.seed}"
     return os.path.join(args.log_dir or "logs", cfg.variant, run_name)
-
-
-def resolve_device(name: str | None) -> wp.Device:
-    try:
-        return wp.get_device(name)
-    except (ValueError, RuntimeError) as err:
-        raise _fail(
-            "device", name, f"cpu or one of {[str(d) for d in wp.get_cuda_devices()] or 'no CUDA device'}"
-        ) from err
 
 
 def setup(args: TrainArgs):

@@ -38,6 +38,7 @@ import torch
 import warp as wp
 
 from gimwarp.config import EnvConfig
+from gimwarp.device import resolve_device
 from gimwarp.env import Go2Env
 
 
@@ -303,7 +304,7 @@ def _startup_subprocess(
 
 
 def main(cfg: BenchConfig) -> list[dict]:
-    device = wp.get_device(cfg.device)
+    device = resolve_device(cfg.device)
     print(
         f"gimwarp.bench  device {device} ({device.name})  warp {wp.__version__}  "
         f"mujoco_warp {mjw.__version__}  torch {torch.__version__}  terrain {cfg.terrain}  "

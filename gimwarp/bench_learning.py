@@ -19,9 +19,9 @@ import json
 import time
 
 import torch
-import warp as wp
 
 from gimwarp.config import replace
+from gimwarp.device import resolve_device
 from gimwarp.train_config import VARIANTS, TrainConfig, apply_variant, rsl_rl_config, set_tf32
 
 
@@ -107,7 +107,7 @@ def measure_variant(variant: str, cfg: BenchLearningConfig) -> dict:
 
 
 def main(cfg: BenchLearningConfig) -> list[dict]:
-    device = wp.get_device(cfg.device)
+    device = resolve_device(cfg.device)
     cfg = dataclasses.replace(cfg, device=str(device))
     name = torch.cuda.get_device_name(device.ordinal) if device.is_cuda else "CPU"
     print(

@@ -31,6 +31,7 @@ from tensordict import TensorDict
 
 from gimwarp import precompile
 from gimwarp.config import EnvConfig, validate
+from gimwarp.device import resolve_device
 from gimwarp.env_log import EnvLogMixin
 from gimwarp.env_setup import EnvSetupMixin
 from gimwarp.scene import Scene, build_scene
@@ -55,7 +56,7 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
         validate(cfg)
         t0 = time.perf_counter()
         self.cfg = cfg
-        self.wp_device = wp.get_device(device)
+        self.wp_device = resolve_device(device, "Go2Env device")
         self.device = wp.device_to_torch(self.wp_device)
         if self.wp_device.is_cuda:
             # One stream for Warp and torch, so the policy's torch ops and the env's captured graph

@@ -64,6 +64,7 @@ import torch
 
 from gimwarp.config import EnvConfig, mjcf_facts, replace
 from gimwarp.config_io import git_commit
+from gimwarp.device import resolve_device
 from gimwarp.table1 import (
     RANGES,
     TERRAINS,
@@ -445,6 +446,7 @@ class EvaluateArgs:
 
 
 def main(args: EvaluateArgs) -> dict:
+    resolve_device(args.device)
     report = evaluate(
         list(args.checkpoint),
         device=args.device,

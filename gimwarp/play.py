@@ -32,6 +32,7 @@ import torch
 import warp as wp
 
 from assets import go2
+from gimwarp.device import resolve_device
 from gimwarp.render import Recorder, VideoWriter, WindowRecorder, caption, choose_gl_backend, tile
 
 
@@ -268,6 +269,7 @@ def play(cfg: PlayConfig) -> dict:
 
 
 def main(cfg: PlayConfig) -> dict:
+    resolve_device(cfg.device)
     out = play(cfg)
     if out["backend"]:
         print(f"rendered {out['frames']} frames with MUJOCO_GL={out['backend']}")

@@ -39,6 +39,7 @@ import warp as wp
 import warp._src.context as wp_context
 
 from gimwarp.config import EnvConfig
+from gimwarp.device import resolve_device
 from gimwarp.env import Go2Env
 
 STAGES = ("_physics", "_rewards_and_terminations", "_reset_done", "_observe", "_advance")
@@ -440,6 +441,7 @@ def format_report(rep: dict, top: int | None = None) -> str:
 def main(cfg: ProfileConfig) -> dict:
     from gimwarp.bench import env_config
 
+    resolve_device(cfg.device)
     env_cfg = env_config(
         cfg.num_envs,
         cfg.terrain,

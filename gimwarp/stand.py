@@ -15,6 +15,7 @@ import numpy as np
 import warp as wp
 
 from assets import go2
+from gimwarp.device import resolve_device
 from kernels.control import pd_torque
 
 
@@ -112,6 +113,7 @@ class StandingGo2:
 
 
 def main(cfg: StandConfig) -> None:
+    resolve_device(cfg.device)
     t0 = time.perf_counter()
     sim = StandingGo2(cfg.num_envs, cfg.device)
     policy_steps = max(round(cfg.seconds / (sim.mjm.opt.timestep * cfg.decimation)), 1)
