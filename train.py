@@ -23,9 +23,9 @@ import torch
 import tyro
 import warp as wp
 
+from gimwarp.cli import resolve_device
 from gimwarp.config import replace, validate
 from gimwarp.config_io import apply_overrides, atomic_write_text, from_dict, git_commit, save_yaml, to_dict
-from gimwarp.device import resolve_device
 from gimwarp.train_config import VARIANTS, TrainConfig, apply_variant, rsl_rl_config, set_tf32
 
 

@@ -37,8 +37,8 @@ import mujoco_warp as mjw
 import torch
 import warp as wp
 
-from gimwarp.config import EnvConfig
-from gimwarp.device import resolve_device
+from gimwarp.cli import check_choice, check_int, check_positive, invalid, resolve_device
+from gimwarp.config import TERRAIN_KINDS, EnvConfig
 from gimwarp.env import Go2Env
 
 
@@ -303,8 +303,31 @@ def _startup_subprocess(
     return json.loads(line[len("STARTUP") :])
 
 
+def check(cfg: BenchConfig) -> wp.Device:
+    """Every value before the first measurement (a later env count would fail after the earlier ones
+    ran); the device."""
+    if not cfg.num_envs:
+        raise invalid("--num-envs", cfg.num_envs, "one or more integers >= 1")
+    for n in cfg.num_envs:
+        check_int("--num-envs", n, 1)
+    check_int("--steps", cfg.steps, 1)
+    check_int("--warmup", cfg.warmup, 0)
+    check_choice("--terrain", cfg.terrain, TERRAIN_KINDS)
+    if cfg.resolution is not None:
+        check_positive("--resolution", cfg.resolution)
+    for flag, value, low in (
+        ("--nconmax", cfg.nconmax, 4),
+        ("--njmax", cfg.njmax, 16),
+        ("--compile-workers", cfg.compile_workers, 1),
+    ):
+        if value is not None:
+            check_int(flag, value, low)
+    check_int("--startup-num-envs", cfg.startup_num_envs, 1)
+    return resolve_device(cfg.device)
+
+
 def main(cfg: BenchConfig) -> list[dict]:
-    device = resolve_device(cfg.device)
+    device = check(cfg)
     print(
         f"gimwarp.bench  device {device} ({device.name})  warp {wp.__version__}  "
         f"mujoco_warp {mjw.__version__}  torch {torch.__version__}  terrain {cfg.terrain}  "

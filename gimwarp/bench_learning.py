@@ -20,8 +20,8 @@ import time
 
 import torch
 
-from gimwarp.config import replace
-from gimwarp.device import resolve_device
+from gimwarp.cli import check_choice, check_int, invalid, resolve_device
+from gimwarp.config import TERRAIN_KINDS, replace
 from gimwarp.train_config import VARIANTS, TrainConfig, apply_variant, rsl_rl_config, set_tf32
 
 
@@ -107,6 +107,14 @@ def measure_variant(variant: str, cfg: BenchLearningConfig) -> dict:
 
 
 def main(cfg: BenchLearningConfig) -> list[dict]:
+    check_int("--num-envs", cfg.num_envs, 1)
+    check_int("--num-steps-per-env", cfg.num_steps_per_env, 1)
+    check_int("--iterations", cfg.iterations, 1)
+    if not cfg.variants:
+        raise invalid("--variants", cfg.variants, f"one or more of {list(VARIANTS)}")
+    for v in cfg.variants:
+        check_choice("--variants", v, VARIANTS)
+    check_choice("--terrain", cfg.terrain, TERRAIN_KINDS)
     device = resolve_device(cfg.device)
     cfg = dataclasses.replace(cfg, device=str(device))
     name = torch.cuda.get_device_name(device.ordinal) if device.is_cuda else "CPU"

@@ -55,6 +55,10 @@ class SimConfig:
     costs ~0.4 s per env built, which the test suite's many small envs would pay for nothing."""
 
 
+TERRAIN_KINDS = ("grid", "flat")
+"""TerrainConfig.kind's values."""
+
+
 @dataclass
 class TerrainConfig:
     """Which ground the robots walk on, and the terrain-level curriculum."""
@@ -400,7 +404,7 @@ def validate(cfg: EnvConfig) -> None:
         raise _fail("sim.nconmax", cfg.sim.nconmax, "an integer >= 4 (one contact per foot)")
     if cfg.sim.njmax < 16:
         raise _fail("sim.njmax", cfg.sim.njmax, "an integer >= 16 (4 pyramidal foot contacts)")
-    if cfg.terrain.kind not in ("grid", "flat"):
+    if cfg.terrain.kind not in TERRAIN_KINDS:
         raise _fail("terrain.kind", cfg.terrain.kind, "'grid' or 'flat'")
     for name in cfg.terrain.grid.proportions:
         if name not in TYPE_NAMES:

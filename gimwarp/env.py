@@ -30,8 +30,8 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from gimwarp import precompile
+from gimwarp.cli import resolve_device
 from gimwarp.config import EnvConfig, validate
-from gimwarp.device import resolve_device
 from gimwarp.env_log import EnvLogMixin
 from gimwarp.env_setup import EnvSetupMixin
 from gimwarp.scene import Scene, build_scene

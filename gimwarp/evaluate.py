@@ -62,9 +62,9 @@ from dataclasses import dataclass
 
 import torch
 
+from gimwarp.cli import check_int, resolve_device
 from gimwarp.config import EnvConfig, mjcf_facts, replace
 from gimwarp.config_io import git_commit
-from gimwarp.device import resolve_device
 from gimwarp.table1 import (
     RANGES,
     TERRAINS,
@@ -300,7 +300,7 @@ def evaluate(
     from gimwarp.env import Go2Env
     from gimwarp.export import load_policy
 
-    trials = trials or num_envs
+    trials = num_envs if trials is None else trials
     for name in terrains:
         if name not in TERRAINS:
             raise ValueError(f"terrain {name!r} is invalid: allowed {list(TERRAINS)}")
@@ -309,8 +309,10 @@ def evaluate(
             raise ValueError(f"command range {name!r} is invalid: allowed {list(RANGES)}")
     if not 0.0 <= difficulty <= 1.0:
         raise ValueError(f"difficulty {difficulty!r} is invalid: allowed [0, 1]")
-    if num_envs < 1 or trials < 1 or steps < 1:
-        raise ValueError("num_envs, trials and steps must be >= 1")
+    check_int("num_envs", num_envs, 1)
+    check_int("trials", trials, 1)
+    check_int("steps", steps, 1)
+    check_int("cols", cols, 1)
     repeats = math.ceil(trials / num_envs)
     commit = git_commit()  # of the code that runs, not of the tree when the tables are written
     loaded = [(*load_policy(p), None) for p in checkpoints]

@@ -32,7 +32,7 @@ import torch
 import warp as wp
 
 from assets import go2
-from gimwarp.device import resolve_device
+from gimwarp.cli import resolve_device
 from gimwarp.render import Recorder, VideoWriter, WindowRecorder, caption, choose_gl_backend, tile
 
 

@@ -38,8 +38,8 @@ import torch
 import warp as wp
 import warp._src.context as wp_context
 
-from gimwarp.config import EnvConfig
-from gimwarp.device import resolve_device
+from gimwarp.cli import check_choice, check_int, resolve_device
+from gimwarp.config import TERRAIN_KINDS, EnvConfig
 from gimwarp.env import Go2Env
 
 STAGES = ("_physics", "_rewards_and_terminations", "_reset_done", "_observe", "_advance")
@@ -441,6 +441,11 @@ def format_report(rep: dict, top: int | None = None) -> str:
 def main(cfg: ProfileConfig) -> dict:
     from gimwarp.bench import env_config
 
+    check_int("--num-envs", cfg.num_envs, 1)
+    check_int("--steps", cfg.steps, 1)
+    check_int("--warmup", cfg.warmup, 0)
+    check_int("--top", cfg.top, 1)
+    check_choice("--terrain", cfg.terrain, TERRAIN_KINDS)
     resolve_device(cfg.device)
     env_cfg = env_config(
         cfg.num_envs,

@@ -15,7 +15,7 @@ import numpy as np
 import warp as wp
 
 from assets import go2
-from gimwarp.device import resolve_device
+from gimwarp.cli import check_int, check_positive, resolve_device
 from kernels.control import pd_torque
 
 
@@ -113,6 +113,9 @@ class StandingGo2:
 
 
 def main(cfg: StandConfig) -> None:
+    check_int("--num-envs", cfg.num_envs, 1)
+    check_positive("--seconds", cfg.seconds)
+    check_int("--decimation", cfg.decimation, 1)
     resolve_device(cfg.device)
     t0 = time.perf_counter()
     sim = StandingGo2(cfg.num_envs, cfg.device)
