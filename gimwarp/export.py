@@ -54,7 +54,15 @@ def build_actor(cfg: TrainConfig):
 
 def load_actor(checkpoint: str):
     """(actor with trained weights, TrainConfig, rsl-rl config) from a checkpoint."""
-    loaded = torch.load(checkpoint, weights_only=False, map_location="cpu")
+    try:
+        loaded = torch.load(checkpoint, weights_only=False, map_location="cpu")
+    except Exception as err:  # torch raises pickle's, zipfile's or its own errors for a foreign file
+        raise ValueError(f"--checkpoint {checkpoint!r}: not a torch checkpoint ({err})") from err
+    missing = [k for k in ("config", "actor_state_dict") if not isinstance(loaded, dict) or k not in loaded]
+    if missing:
+        raise ValueError(
+            f"--checkpoint {checkpoint!r}: not a train.py checkpoint (no {' or '.join(missing)})"
+        )
     cfg = from_dict(TrainConfig, loaded["config"])
     actor, rcfg = build_actor(cfg)
     actor.load_state_dict(loaded["actor_state_dict"])

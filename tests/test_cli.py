@@ -91,3 +91,22 @@ def test_the_env_checks_its_device_before_building_the_terrain(monkeypatch):
     monkeypatch.setattr(env_module, "build_scene", no_scene)
     with pytest.raises(ValueError, match=r"^Go2Env device = 'tpu' is invalid"):
         Go2Env(TrainConfig().env, device="tpu")
+
+
+def test_a_file_that_is_no_checkpoint_is_named(tmp_path):
+    import torch
+
+    from gimwarp.export import load_policy
+
+    text = tmp_path / "notes.pt"
+    text.write_text("# not a checkpoint\n")
+    with pytest.raises(ValueError, match=r"--checkpoint '.*notes.pt': not a torch checkpoint"):
+        load_policy(str(text))
+    other = tmp_path / "weights.pt"
+    torch.save({"model": {}}, other)  # a torch file of something else
+    with pytest.raises(
+        ValueError, match=r"--checkpoint '.*weights.pt': not a train.py checkpoint \(no config or"
+    ):
+        load_policy(str(other))
+    with pytest.raises(ValueError, match=r"--checkpoint '.*missing.pt' is invalid: allowed an existing"):
+        load_policy(str(tmp_path / "missing.pt"))
