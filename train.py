@@ -26,7 +26,14 @@ import warp as wp
 from gimwarp.cli import resolve_device
 from gimwarp.config import replace, validate
 from gimwarp.config_io import apply_overrides, atomic_write_text, from_dict, git_commit, save_yaml, to_dict
-from gimwarp.train_config import VARIANTS, TrainConfig, apply_variant, rsl_rl_config, set_tf32
+from gimwarp.train_config import (
+    VARIANTS,
+    TrainConfig,
+    apply_variant,
+    check_logger_can_run,
+    rsl_rl_config,
+    set_tf32,
+)
 
 
 @dataclasses.dataclass
@@ -203,7 +210,7 @@ def run_folder(args: TrainArgs, cfg: TrainConfig) -> str:
 
 def setup(args: TrainArgs):
     """Validate, build the env and the runner (and load --resume): (runner, TrainConfig, rank)."""
-    from gimwarp.runner import distributed_rank
+    from gimwarp.runner import distributed_rank, load_checkpoint
 
     if args.max_minutes is not None and not args.max_minutes > 0:
         raise _fail("max_minutes", args.max_minutes, "> 0 (or None: no limit)")
@@ -215,9 +222,7 @@ def setup(args: TrainArgs):
     device = resolve_device(args.device)
     resumed_iter = None
     if args.resume:
-        if not os.path.isfile(args.resume):
-            raise _fail("resume", args.resume, "an existing checkpoint file")
-        saved = torch.load(args.resume, weights_only=False, map_location="cpu")
+        saved = load_checkpoint(args.resume, ("config", "iter"), flag="--resume")
         cfg, resumed_iter = from_dict(TrainConfig, saved["config"]), saved["iter"]
         del saved
         _check_counts(args)
@@ -237,6 +242,8 @@ def setup(args: TrainArgs):
         n, it = cfg.env.num_envs, cfg.max_iterations
         print(f"No GPU in use: small CPU configuration ({n} envs, {it} iterations).")
     cfg = rank_config(cfg, rank)
+    if rank == 0:  # the one rank that logs
+        check_logger_can_run(cfg)
     torch.manual_seed(cfg.env.seed)
     set_tf32(cfg.tf32_matmul)
     log_dir = run_folder(args, cfg)
@@ -287,7 +294,13 @@ def main(args: TrainArgs) -> str:
     try:
         runner.learn(num_learning_iterations=cfg.max_iterations)
     except KeyboardInterrupt:
-        print("\nInterrupted mid-iteration: no checkpoint written", file=sys.stderr)
+        if runner.stop_saved is not None:  # a second signal while the log writer was closing
+            print(
+                f"\nInterrupted: saved {runner.stop_saved}; continue with --resume {runner.stop_saved}",
+                file=sys.stderr,
+            )
+        else:
+            print("\nInterrupted mid-iteration: no checkpoint written", file=sys.stderr)
         raise
     finally:
         for s, handler in previous.items():

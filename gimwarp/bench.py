@@ -322,7 +322,8 @@ def check(cfg: BenchConfig) -> wp.Device:
     ):
         if value is not None:
             check_int(flag, value, low)
-    check_int("--startup-num-envs", cfg.startup_num_envs, 1)
+    if cfg.startup:
+        check_int("--startup-num-envs", cfg.startup_num_envs, 1)
     return resolve_device(cfg.device)
 
 

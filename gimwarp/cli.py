@@ -9,6 +9,7 @@ import warp as wp
 
 
 def invalid(flag: str, value, allowed: str) -> ValueError:
+    """The error of every check here: "<flag> = <value> is invalid: allowed <allowed>"."""
     return ValueError(f"{flag} = {value!r} is invalid: allowed {allowed}")
 
 
@@ -40,5 +41,6 @@ def check_positive(flag: str, value) -> None:
 
 
 def check_choice(flag: str, value, choices) -> None:
+    """`value` one of `choices`."""
     if value not in choices:
         raise invalid(flag, value, f"one of {list(choices)}")

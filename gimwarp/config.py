@@ -405,7 +405,7 @@ def validate(cfg: EnvConfig) -> None:
     if cfg.sim.njmax < 16:
         raise _fail("sim.njmax", cfg.sim.njmax, "an integer >= 16 (4 pyramidal foot contacts)")
     if cfg.terrain.kind not in TERRAIN_KINDS:
-        raise _fail("terrain.kind", cfg.terrain.kind, "'grid' or 'flat'")
+        raise _fail("terrain.kind", cfg.terrain.kind, " or ".join(repr(k) for k in TERRAIN_KINDS))
     for name in cfg.terrain.grid.proportions:
         if name not in TYPE_NAMES:
             raise _fail("terrain.grid.proportions", name, f"tile types {TYPE_NAMES}")

@@ -309,10 +309,10 @@ def evaluate(
             raise ValueError(f"command range {name!r} is invalid: allowed {list(RANGES)}")
     if not 0.0 <= difficulty <= 1.0:
         raise ValueError(f"difficulty {difficulty!r} is invalid: allowed [0, 1]")
-    check_int("num_envs", num_envs, 1)
-    check_int("trials", trials, 1)
-    check_int("steps", steps, 1)
-    check_int("cols", cols, 1)
+    check_int("--num-envs", num_envs, 1)
+    check_int("--trials", trials, 1)
+    check_int("--steps", steps, 1)
+    check_int("--cols", cols, 1)
     repeats = math.ceil(trials / num_envs)
     commit = git_commit()  # of the code that runs, not of the tree when the tables are written
     loaded = [(*load_policy(p), None) for p in checkpoints]

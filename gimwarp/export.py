@@ -27,6 +27,7 @@ from tensordict import TensorDict
 from assets import go2
 from gimwarp.config import mjcf_facts
 from gimwarp.config_io import atomic_write_text, from_dict, to_dict
+from gimwarp.runner import load_checkpoint
 from gimwarp.train_config import TrainConfig, rsl_rl_config
 from kernels.gim import gim_matrices, window_weights
 from kernels.observations import NUM_ACTOR_OBS, NUM_CRITIC_OBS, NUM_ESTIMATOR_TARGET
@@ -54,15 +55,7 @@ def build_actor(cfg: TrainConfig):
 
 def load_actor(checkpoint: str):
     """(actor with trained weights, TrainConfig, rsl-rl config) from a checkpoint."""
-    try:
-        loaded = torch.load(checkpoint, weights_only=False, map_location="cpu")
-    except Exception as err:  # torch raises pickle's, zipfile's or its own errors for a foreign file
-        raise ValueError(f"--checkpoint {checkpoint!r}: not a torch checkpoint ({err})") from err
-    missing = [k for k in ("config", "actor_state_dict") if not isinstance(loaded, dict) or k not in loaded]
-    if missing:
-        raise ValueError(
-            f"--checkpoint {checkpoint!r}: not a train.py checkpoint (no {' or '.join(missing)})"
-        )
+    loaded = load_checkpoint(checkpoint, ("config", "actor_state_dict"))
     cfg = from_dict(TrainConfig, loaded["config"])
     actor, rcfg = build_actor(cfg)
     actor.load_state_dict(loaded["actor_state_dict"])
@@ -101,7 +94,7 @@ def load_policy(path: str):
     exported policy.onnx with its gim.json beside it (which carries the resolved training config)."""
     if not os.path.isfile(path):
         raise ValueError(
-            f"--checkpoint {path!r} is invalid: allowed an existing model_<it>.pt or policy.onnx"
+            f"--checkpoint = {path!r} is invalid: allowed an existing model_<it>.pt or policy.onnx"
         )
     if not path.endswith(".onnx"):
         actor, cfg, _ = load_actor(path)

@@ -15,7 +15,8 @@ Perf/learning_time split where the device's work does.
 rsl-rl's running totals (training time and env steps: "Time elapsed", "Total steps" and the
 Train/*/time curves) start at 0 in every process; a run trained in resumed chunks would restart
 them with each chunk. Checkpoints carry them (`totals_state`), and the ETA is taken over all the
-iterations they cover.
+iterations they cover (chunks run on another card included). A checkpoint written before they were
+carried resumes them from 0, as before.
 """
 
 from __future__ import annotations
@@ -97,5 +98,6 @@ class DeviceLogger(Logger):
             self.after_log(kwargs["it"])
 
     def abort_logging_writer(self) -> None:
+        """rsl-rl's abort, unless the runner closes the writer itself after a planned stop."""
         if not self.defer_abort:
             super().abort_logging_writer()

@@ -444,7 +444,7 @@ def main(cfg: ProfileConfig) -> dict:
     check_int("--num-envs", cfg.num_envs, 1)
     check_int("--steps", cfg.steps, 1)
     check_int("--warmup", cfg.warmup, 0)
-    check_int("--top", cfg.top, 1)
+    check_int("--top", cfg.top, 0)
     check_choice("--terrain", cfg.terrain, TERRAIN_KINDS)
     resolve_device(cfg.device)
     env_cfg = env_config(

@@ -3,8 +3,8 @@ state and the random generators inside, and resume that continues the iteration 
 
 A checkpoint holds rsl-rl's model/optimiser dicts, the iteration it completed, the resolved
 TrainConfig, every Warp buffer the env steps from (MuJoCo Warp's persistent data, observations,
-GIM and history, curricula, counters) and the torch generators, so that on CPU a resumed run equals
-an uninterrupted one bit for bit.
+GIM and history, curricula, counters), the torch generators and rsl-rl's running totals (training
+time, env steps), so that on CPU a resumed run equals an uninterrupted one bit for bit.
 """
 
 from __future__ import annotations
@@ -12,8 +12,10 @@ from __future__ import annotations
 import datetime
 import math
 import os
+import pickle
 import sys
 import time
+import zipfile
 
 import torch
 from rsl_rl.runners import OnPolicyRunner
@@ -26,6 +28,22 @@ def atomic_torch_save(obj, path: str) -> None:
     """torch.save through config_io.atomic_write: a crash mid-write leaves the previous checkpoint
     intact."""
     atomic_write(path, lambda f: torch.save(obj, f))
+
+
+def load_checkpoint(path: str, keys: tuple[str, ...], flag: str = "--checkpoint") -> dict:
+    """A train.py checkpoint, onto the CPU, or a ValueError naming `flag` when the file is missing,
+    is no torch file or lacks one of `keys`."""
+    if not os.path.isfile(path):
+        raise ValueError(f"{flag} = {path!r} is invalid: allowed an existing checkpoint file of train.py")
+    try:
+        loaded = torch.load(path, weights_only=False, map_location="cpu")
+    except (pickle.UnpicklingError, EOFError, RuntimeError, zipfile.BadZipFile) as err:
+        raise ValueError(f"{flag} = {path!r} is invalid: not a torch checkpoint ({err})") from err
+    missing = [k for k in keys if not isinstance(loaded, dict) or k not in loaded]
+    if missing:
+        no = " or ".join(missing)
+        raise ValueError(f"{flag} = {path!r} is invalid: not a train.py checkpoint (no {no})")
+    return loaded
 
 
 def rng_state() -> dict:
@@ -113,6 +131,8 @@ class GIMRunner(OnPolicyRunner):
         """(first iteration, iteration count) of the `learn` under way."""
         self.stop_signal: int | None = None
         """A signal asked the run to stop (`request_stop`): it stops after the iteration under way."""
+        self.stop_saved: str | None = None
+        """The checkpoint a time limit's or a signal's stop has written (the writer closes after it)."""
         self._completed_here = False
         """An iteration completed in this process (a save before one would repeat the last state
         under the next iteration's number)."""
@@ -135,6 +155,10 @@ class GIMRunner(OnPolicyRunner):
         be caught half done and stored under the last completed iteration's number. A second
         signal stops at once, without a checkpoint."""
         if self.stop_signal is not None:
+            if self.stop_saved is not None:
+                raise KeyboardInterrupt(
+                    f"signal {signum} again: stopped closing the log writer, {self.stop_saved} saved"
+                )
             raise KeyboardInterrupt(f"signal {signum} again: stopped mid-iteration, nothing saved")
         self.stop_signal = signum
         print(f"\nsignal {signum}: stopping after this iteration (again: at once, unsaved)", file=sys.stderr)
@@ -145,22 +169,35 @@ class GIMRunner(OnPolicyRunner):
         try:
             super().learn(num_learning_iterations, init_at_random_ep_len)
         except _StopAfterIteration as stop:
-            # The writer is closed after the last save (an uploading writer such as W&B's takes no
-            # file once closed): as finished at the time limit, as interrupted after a signal.
-            self.logger.defer_abort = False
-            try:
-                if self.logger.writer is not None:
-                    self.save(self.checkpoint_path())
-                    if hasattr(self.logger.writer, "flush"):  # TensorBoard's; rsl-rl's LogWriters have none
-                        self.logger.writer.flush()
-            except BaseException:
+            self._close_after_stop(stop)
+        except BaseException:
+            # Anything else on the way out of a planned stop (a second signal inside rsl-rl's own
+            # handler): the writer rsl-rl left open for the stop's save is closed, as interrupted.
+            if self.logger.defer_abort:
+                self.logger.defer_abort = False
                 self.logger.abort_logging_writer()
-                raise
-            if self.stop_signal is None:
-                self.logger.stop_logging_writer()
-            else:
-                self.logger.abort_logging_writer()
-            print(f"{stop} after iteration {self.current_learning_iteration}")
+            raise
+
+    def _close_after_stop(self, stop: _StopAfterIteration) -> None:
+        """Save the stop's checkpoint, then close the writer (an uploading writer such as W&B's takes
+        no file once closed): as finished at the time limit, as interrupted after a signal or a
+        failed save."""
+        self.logger.defer_abort = False
+        try:
+            if self.logger.writer is not None:
+                path = self.checkpoint_path()
+                self.save(path)
+                self.stop_saved = path
+                if hasattr(self.logger.writer, "flush"):  # SummaryWriters (TensorBoard, W&B, Neptune)
+                    self.logger.writer.flush()
+        except BaseException:
+            self.logger.abort_logging_writer()
+            raise
+        if self.stop_signal is None:
+            self.logger.stop_logging_writer()
+        else:
+            self.logger.abort_logging_writer()
+        print(f"{stop} after iteration {self.current_learning_iteration}")
 
     def _after_iteration(self, it: int) -> None:
         self._completed_here = True

@@ -185,12 +185,24 @@ _LOG_WRITERS = {
 
 
 def _check_logger(cfg: TrainConfig) -> None:
-    # rsl-rl builds the writer after the env: an unknown name or a missing package would end the
-    # run only once the simulator is up.
+    """The writer's name and project (what the config alone decides; `check_logger_can_run` does
+    the machine's part)."""
     if cfg.logger == "tensorboard":
         return
     if cfg.logger not in _LOG_WRITERS:
         raise _fail("logger", cfg.logger, "'tensorboard', 'wandb' or 'neptune'")
+    if not (isinstance(cfg.log_project, str) and cfg.log_project):
+        raise _fail("log_project", cfg.log_project, f"a non-empty project name for {cfg.logger}")
+
+
+def check_logger_can_run(cfg: TrainConfig) -> None:
+    """The writer's package (and Neptune's credentials) on this machine: train.py checks them
+    before the env is built, since rsl-rl builds the writer after it. Not part of `validate_train`,
+    which also runs where a checkpoint of a W&B run is only read (evaluation, probes). W&B's login
+    is not checked: WANDB_MODE=offline runs without one."""
+    _check_logger(cfg)
+    if cfg.logger == "tensorboard":
+        return
     _, package, variables = _LOG_WRITERS[cfg.logger]
     if importlib.util.find_spec(package) is None:
         raise _fail(
@@ -199,8 +211,6 @@ def _check_logger(cfg: TrainConfig) -> None:
     unset = [v for v in variables if not os.environ.get(v)]
     if unset:
         raise _fail("logger", cfg.logger, f"'tensorboard' here ({' and '.join(unset)} not set)")
-    if not (isinstance(cfg.log_project, str) and cfg.log_project):
-        raise _fail("log_project", cfg.log_project, f"a non-empty project name for {cfg.logger}")
 
 
 def validate_train(cfg: TrainConfig) -> None:

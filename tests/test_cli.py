@@ -57,7 +57,7 @@ def test_commands_check_the_device_first(command):
         (lambda: bench.main(bench.BenchConfig(njmax=8)), r"--njmax = 8 .* integer >= 16"),
         (lambda: bench.main(bench.BenchConfig(startup_num_envs=0)), r"--startup-num-envs = 0"),
         (lambda: profile.main(profile.ProfileConfig(steps=0)), r"--steps = 0 .* integer >= 1"),
-        (lambda: profile.main(profile.ProfileConfig(top=0)), r"--top = 0"),
+        (lambda: profile.main(profile.ProfileConfig(top=-1)), r"--top = -1 .* integer >= 0"),
         (lambda: profile.main(profile.ProfileConfig(terrain="rough")), r"--terrain = 'rough'"),
         (lambda: stand.main(stand.StandConfig(seconds=float("nan"))), r"--seconds = nan .* number > 0"),
         (lambda: stand.main(stand.StandConfig(decimation=0)), r"--decimation = 0 .* integer >= 1"),
@@ -68,7 +68,7 @@ def test_commands_check_the_device_first(command):
         ),
         (
             lambda: evaluate.main(evaluate.EvaluateArgs(checkpoint=["missing.pt"], device="cpu", trials=0)),
-            r"trials = 0 .* integer >= 1",
+            r"--trials = 0 .* integer >= 1",
         ),
     ],
 )
@@ -100,13 +100,18 @@ def test_a_file_that_is_no_checkpoint_is_named(tmp_path):
 
     text = tmp_path / "notes.pt"
     text.write_text("# not a checkpoint\n")
-    with pytest.raises(ValueError, match=r"--checkpoint '.*notes.pt': not a torch checkpoint"):
+    with pytest.raises(ValueError, match=r"--checkpoint = '.*notes.pt' is invalid: not a torch checkpoint"):
         load_policy(str(text))
     other = tmp_path / "weights.pt"
     torch.save({"model": {}}, other)  # a torch file of something else
     with pytest.raises(
-        ValueError, match=r"--checkpoint '.*weights.pt': not a train.py checkpoint \(no config or"
+        ValueError, match=r"--checkpoint = '.*weights.pt' is invalid: not a train.py checkpoint \(no config"
     ):
         load_policy(str(other))
-    with pytest.raises(ValueError, match=r"--checkpoint '.*missing.pt' is invalid: allowed an existing"):
+    with pytest.raises(ValueError, match=r"--checkpoint = '.*missing.pt' is invalid: allowed an existing"):
         load_policy(str(tmp_path / "missing.pt"))
+    import train
+
+    for path, why in ((text, "not a torch checkpoint"), (other, r"not a train.py checkpoint \(no config")):
+        with pytest.raises(ValueError, match=rf"--resume = '.*{path.name}' is invalid: {why}"):
+            train.main(train.TrainArgs(device="cpu", resume=str(path), export=False))

@@ -126,13 +126,14 @@ def test_bad_train_values_name_their_field(field, value, allowed):
 
 def test_an_uploading_writer_is_checked_before_any_work(monkeypatch):
     """rsl-rl builds its writer after the env: a missing package or Neptune's unset credentials
-    would end the run once the simulator is up. Checked with the config instead."""
+    would end the run once the simulator is up. train.py checks them first; the config's own check
+    (which also runs where a W&B run's checkpoint is only read) needs neither."""
     import importlib.util
 
     from rsl_rl.utils import NeptuneLogWriter, WandbLogWriter
     from rsl_rl.utils.utils import resolve_class
 
-    from gimwarp.train_config import rsl_rl_config
+    from gimwarp.train_config import check_logger_can_run, rsl_rl_config
 
     installed = {"wandb": False, "neptune": False}
     find_spec = importlib.util.find_spec
@@ -142,16 +143,20 @@ def test_an_uploading_writer_is_checked_before_any_work(monkeypatch):
     monkeypatch.delenv("NEPTUNE_API_TOKEN", raising=False)
     monkeypatch.setenv("NEPTUNE_USERNAME", "someone")
     for name in ("wandb", "neptune"):
+        cfg = replace(TrainConfig(), logger=name)
+        validate_train(cfg)
         with pytest.raises(
             ValueError, match=rf"TrainConfig\.logger = '{name}' .* not installed: pip install {name}"
         ):
-            validate_train(replace(TrainConfig(), logger=name))
+            check_logger_can_run(cfg)
+        with pytest.raises(ValueError, match=rf"TrainConfig\.logger = '{name}' .* not installed"):
+            train.main(train.TrainArgs(device="cpu", num_envs=8, overrides=(f"logger={name}",), export=False))
         installed[name] = True
-    validate_train(replace(TrainConfig(), logger="wandb"))
+    check_logger_can_run(replace(TrainConfig(), logger="wandb"))
     with pytest.raises(ValueError, match=r"TrainConfig\.logger = 'neptune' .*NEPTUNE_API_TOKEN not set"):
-        validate_train(replace(TrainConfig(), logger="neptune"))
+        check_logger_can_run(replace(TrainConfig(), logger="neptune"))
     monkeypatch.setenv("NEPTUNE_API_TOKEN", "token")
-    validate_train(replace(TrainConfig(), logger="neptune"))
+    check_logger_can_run(replace(TrainConfig(), logger="neptune"))
     with pytest.raises(ValueError, match=r"TrainConfig\.log_project = ''"):
         validate_train(replace(TrainConfig(), logger="wandb", log_project=""))
     # rsl-rl gets the class form with the project (its plain strings are deprecated and leave the

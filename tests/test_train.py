@@ -6,29 +6,13 @@ import json
 import numpy as np
 import pytest
 import torch
-from rsl_rl.utils.log_writer import LogWriter
 from tensordict import TensorDict
 
 import train
-from gimwarp.logger import DeviceLogger
 from gimwarp.tables import read_scalars
 from gimwarp.train_config import VARIANTS
 from tests.tiny_training import on_small_grid
-
-
-def _args(tmp_path, **kw) -> train.TrainArgs:
-    base = dict(
-        num_envs=8,
-        max_iterations=2,
-        num_steps_per_env=6,
-        save_interval=1,
-        device="cpu",
-        log_dir=str(tmp_path),
-        run_name="run",
-        export=False,
-    )
-    base.update(kw)
-    return train.TrainArgs(**base)
+from tests.tiny_training import small_run_args as _args
 
 
 @pytest.fixture(autouse=True)
@@ -124,150 +108,6 @@ def test_overrides_change_the_saved_config(tmp_path):
     saved = yaml.safe_load((tmp_path / "gimloco" / "run" / "config.yaml").read_text())
     assert saved["env"]["rewards"]["only_positive_rewards"] is False
     assert saved["env"]["sim"]["njmax"] == 96 and saved["env"]["control"]["kp"] == 25.0
-
-
-def test_time_limit_stops_after_the_iteration_that_passes_it(tmp_path):
-    # A limit of 1 ms is passed by the first iteration: it alone runs, is saved and exported.
-    final = train.main(_args(tmp_path, max_iterations=50, max_minutes=1e-3 / 60, export=True))
-    ckpt = torch.load(final, weights_only=False)
-    assert ckpt["iter"] == 0 and final.endswith("model_0.pt")
-    assert (tmp_path / "gimloco" / "run" / "policy.onnx").is_file()
-    resumed = train.main(_args(tmp_path / "c", max_iterations=2, resume=final))
-    assert torch.load(resumed, weights_only=False)["iter"] == 2
-
-
-class _ClosingWriter(LogWriter):
-    """An uploading writer like rsl-rl's W&B one: no flush, and it takes nothing once closed."""
-
-    calls: list[str] = []
-
-    def __init__(self, log_dir):
-        self.closed = False
-
-    def _call(self, name):
-        assert not self.closed, f"{name} after the writer was closed"
-        _ClosingWriter.calls.append(name)
-
-    def add_scalar(self, tag, scalar_value, global_step):
-        self._call("add_scalar")
-
-    def save_model(self, model_path, it):
-        self._call(f"save_model {model_path.rsplit('/', 1)[-1]}")
-
-    def stop(self):
-        self._call("stop")
-        self.closed = True
-
-    def abort(self):
-        self._call("abort")
-        self.closed = True
-
-
-@pytest.mark.parametrize("how", ["time limit", "signal"])
-def test_a_planned_stop_uploads_its_last_checkpoint_then_closes_the_writer(tmp_path, monkeypatch, how):
-    """rsl-rl closes the writer as aborted when `learn` is left by an exception, before the stop's
-    checkpoint was saved: W&B would take no upload then (and has no flush). The last save comes
-    first; the time limit closes the run as finished, a signal as interrupted."""
-
-    def init_writer(self):
-        self.writer = _ClosingWriter(self.log_dir)
-
-    monkeypatch.setattr(DeviceLogger, "init_logging_writer", init_writer)
-    _ClosingWriter.calls = []
-    if how == "time limit":
-        train.main(_args(tmp_path, max_iterations=50, max_minutes=1e-3 / 60))
-        last, close = "model_0.pt", "stop"
-    else:
-        _signal_during(monkeypatch, tmp_path / "gimloco" / "run", iteration=1, step=3)
-        with pytest.raises(KeyboardInterrupt):
-            train.main(_args(tmp_path, max_iterations=50))
-        last, close = "model_1.pt", "abort"
-    calls = [c for c in _ClosingWriter.calls if c != "add_scalar"]
-    assert calls[-2:] == [f"save_model {last}", close]
-    assert calls.count("stop") + calls.count("abort") == 1
-
-
-def test_time_limit_eta():
-    from gimwarp.runner import time_limit_eta
-
-    # 3 iterations in 30 s, 60 s limit: 3 more end past it, after iteration 2 + 3 = 5 of 0..49
-    assert time_limit_eta(30.0, 3, 60.0, 2, 49) == (30.0, 5)
-    # 24 s left at 9 s each: the one that ends past the limit is the third
-    assert time_limit_eta(36.0, 4, 60.0, 3, 49) == pytest.approx((27.0, 6))
-    assert time_limit_eta(59.9, 1, 60.0, 0, 49) == (59.9, 1)  # at least one more
-    assert time_limit_eta(30.0, 3, 60.0, 2, 5) is None  # the iteration limit comes first
-    assert time_limit_eta(30.0, 3, 600.0, 2, 49) is None
-
-
-def test_a_time_limited_run_prints_its_eta(tmp_path, monkeypatch, capsys):
-    import gimwarp.runner
-
-    calls = []
-
-    def eta(*a):
-        calls.append(a)
-        return 12.0, 7
-
-    monkeypatch.setattr(gimwarp.runner, "time_limit_eta", eta)
-    train.main(_args(tmp_path, max_iterations=2, max_minutes=60.0))
-    assert "ETA (time limit): 0:00:12, after iteration ~7 of the 60 min limit" in capsys.readouterr().out
-    # (elapsed, done, limit, it, last_it) after iterations 0 and 1 of 0..1
-    assert [(c[1], c[2], c[3], c[4]) for c in calls] == [(1, 3600.0, 0, 1), (2, 3600.0, 1, 1)]
-
-
-def _signal_during(monkeypatch, run, iteration, step, times=1):
-    """Send SIGTERM `times` from inside env.step number `step` of `iteration` (6 steps each); returns
-    a dict that gets the bytes of model_0.pt as they were at that moment."""
-    import os
-    import signal
-
-    from gimwarp.env import Go2Env
-
-    seen = {"steps": 0}
-    env_step = Go2Env.step
-
-    def step_and_signal(self, actions):
-        out = env_step(self, actions)
-        seen["steps"] += 1
-        if seen["steps"] == 6 * iteration + step:
-            seen["model_0"] = (run / "model_0.pt").read_bytes()
-            for _ in range(times):
-                os.kill(os.getpid(), signal.SIGTERM)
-        return out
-
-    monkeypatch.setattr(Go2Env, "step", step_and_signal)
-    return seen
-
-
-def test_a_signal_mid_iteration_stops_after_it_with_a_clean_checkpoint(tmp_path, monkeypatch):
-    """SIGTERM (a scheduler's pre-emption; Ctrl-C alike) in the middle of iteration 1 lets that
-    iteration finish, saves it as model_1.pt, leaves model_0.pt as it was, restores the handlers,
-    and the checkpoint resumes at iteration 2."""
-    import signal
-
-    run = tmp_path / "gimloco" / "run"
-    seen = _signal_during(monkeypatch, run, iteration=1, step=3)
-    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    with pytest.raises(KeyboardInterrupt):
-        train.main(_args(tmp_path, max_iterations=50))
-    assert {s: signal.getsignal(s) for s in handlers} == handlers
-    assert (run / "model_0.pt").read_bytes() == seen["model_0"]
-    assert sorted(p.name for p in run.glob("model_*.pt")) == ["model_0.pt", "model_1.pt"]
-    ckpt = torch.load(run / "model_1.pt", weights_only=False)
-    assert ckpt["iter"] == 1 and seen["steps"] == 12  # the whole of iteration 1, nothing after
-    monkeypatch.undo()
-    resumed = train.main(_args(tmp_path / "c", max_iterations=1, resume=str(run / "model_1.pt")))
-    assert torch.load(resumed, weights_only=False)["iter"] == 2
-
-
-def test_a_second_signal_stops_at_once_without_a_checkpoint(tmp_path, monkeypatch):
-    run = tmp_path / "gimloco" / "run"
-    seen = _signal_during(monkeypatch, run, iteration=1, step=3, times=2)
-    with pytest.raises(KeyboardInterrupt, match="again"):
-        train.main(_args(tmp_path, max_iterations=50))
-    assert seen["steps"] == 9
-    assert sorted(p.name for p in run.glob("*.pt")) == ["model_0.pt"]  # no temporary file either
-    assert (run / "model_0.pt").read_bytes() == seen["model_0"]
 
 
 def test_no_iteration_no_checkpoint(tmp_path):

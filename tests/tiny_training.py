@@ -21,6 +21,23 @@ def on_small_grid(build_config):
     return build
 
 
+def small_run_args(tmp_path, **kw) -> train.TrainArgs:
+    """train.py's arguments for a CPU test run: 8 envs, 2 iterations of 6 steps, a checkpoint every
+    iteration, no export, into tmp_path/<variant>/run; `kw` changes any of them."""
+    base = dict(
+        num_envs=8,
+        max_iterations=2,
+        num_steps_per_env=6,
+        save_interval=1,
+        device="cpu",
+        log_dir=str(tmp_path),
+        run_name="run",
+        export=False,
+    )
+    base.update(kw)
+    return train.TrainArgs(**base)
+
+
 def tiny_checkpoint(log_dir: str, variant: str = "gimloco") -> str:
     """One iteration of train.py on 8 envs and the small grid: the path of its checkpoint."""
     with pytest.MonkeyPatch.context() as mp:
