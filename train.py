@@ -23,7 +23,7 @@ import torch
 import tyro
 import warp as wp
 
-from gimwarp.cli import resolve_device
+from gimwarp.cli import invalid, resolve_device
 from gimwarp.config import replace, validate
 from gimwarp.config_io import apply_overrides, atomic_write_text, from_dict, git_commit, save_yaml, to_dict
 from gimwarp.train_config import (
@@ -84,7 +84,7 @@ class TrainArgs:
 
 
 def _fail(flag: str, value, allowed: str) -> ValueError:
-    return ValueError(f"--{flag.replace('_', '-')} = {value!r} is invalid: allowed {allowed}")
+    return invalid(f"--{flag.replace('_', '-')}", value, allowed)
 
 
 _RUN_DEFAULTS = {

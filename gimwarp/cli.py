@@ -3,9 +3,9 @@ value is a ValueError naming the flag, the value and what is allowed."""
 
 from __future__ import annotations
 
-import math
-
 import warp as wp
+
+from gimwarp.config import is_int, is_number_in
 
 
 def invalid(flag: str, value, allowed: str) -> ValueError:
@@ -26,17 +26,13 @@ def resolve_device(name: str | None, flag: str = "--device") -> wp.Device:
 
 def check_int(flag: str, value, low: int) -> None:
     """`value` an integer >= low (bools are not integers here)."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+    if not (is_int(value) and value >= low):
         raise invalid(flag, value, f"an integer >= {low}")
 
 
 def check_positive(flag: str, value) -> None:
     """`value` a finite number > 0."""
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, int | float)
-        or not (math.isfinite(value) and value > 0)
-    ):
+    if not is_number_in(value, 0.0, open_low=True):
         raise invalid(flag, value, "a finite number > 0")
 
 

@@ -25,6 +25,7 @@ from rsl_rl.utils.utils import resolve_class
 from tensordict import TensorDict
 
 from assets import go2
+from gimwarp.cli import invalid
 from gimwarp.config import mjcf_facts
 from gimwarp.config_io import atomic_write_text, from_dict, to_dict
 from gimwarp.runner import load_checkpoint
@@ -93,9 +94,7 @@ def load_policy(path: str):
     """(policy callable on observation TensorDicts, TrainConfig) from a train.py checkpoint (.pt) or an
     exported policy.onnx with its gim.json beside it (which carries the resolved training config)."""
     if not os.path.isfile(path):
-        raise ValueError(
-            f"--checkpoint = {path!r} is invalid: allowed an existing model_<it>.pt or policy.onnx"
-        )
+        raise invalid("--checkpoint", path, "an existing model_<it>.pt or policy.onnx")
     if not path.endswith(".onnx"):
         actor, cfg, _ = load_actor(path)
         return actor, cfg

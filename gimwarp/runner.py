@@ -20,6 +20,7 @@ import zipfile
 import torch
 from rsl_rl.runners import OnPolicyRunner
 
+from gimwarp.cli import invalid
 from gimwarp.config_io import atomic_write
 from gimwarp.logger import DeviceLogger
 
@@ -34,7 +35,7 @@ def load_checkpoint(path: str, keys: tuple[str, ...], flag: str = "--checkpoint"
     """A train.py checkpoint, onto the CPU, or a ValueError naming `flag` when the file is missing,
     is no torch file or lacks one of `keys`."""
     if not os.path.isfile(path):
-        raise ValueError(f"{flag} = {path!r} is invalid: allowed an existing checkpoint file of train.py")
+        raise invalid(flag, path, "an existing checkpoint file of train.py")
     try:
         loaded = torch.load(path, weights_only=False, map_location="cpu")
     except (pickle.UnpicklingError, EOFError, RuntimeError, zipfile.BadZipFile) as err:
