@@ -538,20 +538,10 @@ def test_tables_read_the_tags_rsl_rl_writes(tmp_path, monkeypatch):
     """A real (tiny) training run: rsl-rl's logger writes every tag the tables read."""
     import train
     from gimwarp import tables
-    from tests.tiny_training import on_small_grid
+    from tests.tiny_training import on_small_grid, small_run_args
 
     monkeypatch.setattr(train, "build_config", on_small_grid(train.build_config))
-    args = train.TrainArgs(
-        variant="himloco",
-        num_envs=8,
-        max_iterations=2,
-        num_steps_per_env=4,
-        device="cpu",
-        log_dir=str(tmp_path),
-        run_name="run",
-        export=False,
-        seed=3,
-    )
+    args = small_run_args(tmp_path, variant="himloco", num_steps_per_env=4, seed=3, save_interval=None)
     train.main(args)
     run = tables.load_run(str(tmp_path / "himloco" / "run"))
     assert (run.variant, run.seed, run.num_envs) == ("himloco", 3, 8)

@@ -5,9 +5,10 @@ import torch
 from gimwarp.logger import DeviceLogger
 
 
-def test_finished_episode_means_match_a_direct_computation():
+def _logger() -> DeviceLogger:
+    """A DeviceLogger of 3 CPU envs and 4-step rollouts, not distributed, without a log folder."""
     cfg = {"algorithm": {}, "num_steps_per_env": 4}
-    log = DeviceLogger(
+    return DeviceLogger(
         log_dir=None,
         cfg=cfg,
         env_cfg={},
@@ -17,6 +18,10 @@ def test_finished_episode_means_match_a_direct_computation():
         gpu_global_rank=0,
         device="cpu",
     )
+
+
+def test_finished_episode_means_match_a_direct_computation():
+    log = _logger()
     log.writer = object()  # as if the writer were open; log() is not called here
     rewards = torch.tensor([[1.0, 2.0, 3.0], [1.0, 2.0, 3.0], [1.0, 2.0, 3.0], [1.0, 2.0, 3.0]])
     dones = torch.tensor([[0, 1, 0], [1, 0, 0], [0, 1, 0], [0, 0, 0]])
@@ -40,17 +45,7 @@ class _RecordingWriter:
 
 
 def test_totals_restored_from_a_checkpoint_go_on_and_the_eta_counts_their_iterations(capsys):
-    cfg = {"algorithm": {}, "num_steps_per_env": 4}
-    log = DeviceLogger(
-        log_dir=None,
-        cfg=cfg,
-        env_cfg={},
-        num_envs=3,
-        is_distributed=False,
-        gpu_world_size=1,
-        gpu_global_rank=0,
-        device="cpu",
-    )
+    log = _logger()
     log.writer = _RecordingWriter()
     # a checkpoint after iterations 0..9: 200 s of training, 10 x 12 env steps
     log.load_totals_state({"tot_time": 200.0, "tot_timesteps": 120, "iterations": 10})

@@ -42,14 +42,12 @@ def tiny_checkpoint(log_dir: str, variant: str = "gimloco") -> str:
     """One iteration of train.py on 8 envs and the small grid: the path of its checkpoint."""
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(train, "build_config", on_small_grid(train.build_config))
-        args = train.TrainArgs(
+        args = small_run_args(
+            log_dir,
             variant=variant,
-            num_envs=8,
             max_iterations=1,
             num_steps_per_env=4,
-            device="cpu",
-            log_dir=log_dir,
             run_name="tiny",
-            export=False,
+            save_interval=None,
         )
         return train.main(args)
