@@ -42,10 +42,12 @@ class BenchLearningConfig:
     device_lr: bool = True
     """GIMPPO's sync-free update; False: rsl-rl's own update loop (4 host reads per minibatch),
     to measure what the sync-free one saves."""
-    cuda_graph: bool = False
-    """Replay each minibatch step of the sync-free update as a CUDA graph (ppo.cuda_graph)."""
-    tf32: bool = False
-    """TF32 tensor cores for float32 matmuls and cuDNN convolutions alike (TrainConfig.tf32_matmul)."""
+    cuda_graph: bool = True
+    """Replay each minibatch step of the sync-free update as a CUDA graph (ppo.cuda_graph, on in
+    training by default); --no-cuda-graph times the eager update."""
+    tf32: bool = True
+    """TF32 tensor cores for float32 matmuls and cuDNN convolutions alike (TrainConfig.tf32_matmul,
+    on in training by default); --no-tf32: both in full float32."""
     json_out: str | None = None
     """Also write the table as JSON."""
 

@@ -28,7 +28,8 @@ Two changes to rsl-rl's PPO, both by extension (no fork):
   first WARMUP_MINIBATCHES minibatches run eagerly (they create Adam's state and the cuBLAS
   handles), the next is captured; every later one copies its tensors into the captured inputs and
   replays. Off with observation normalisation (its std is a new tensor after each update, which a
-  graph would not see), on the CPU, and with several GPUs.
+  graph would not see) and without the sync-free update (a warning names the reason), and on the
+  CPU and with several GPUs (silently: the training config's default is on).
 """
 
 from __future__ import annotations
@@ -85,6 +86,18 @@ def _copy_batch(dst, src) -> bool:
     return True
 
 
+def graph_blockers(device, multi_gpu: bool, device_lr: bool, normalised: bool) -> tuple[bool, list[str]]:
+    """Whether the graph replay applies to this machine (one CUDA GPU) and the run's config choices
+    that rule it out. Where it does not apply it is off without a word (the training config's
+    default is on, and a CPU run is normal); a config choice that rules it out is worth naming."""
+    applies = torch.device(device).type == "cuda" and not multi_gpu
+    blockers = {
+        "it needs the sync-free update (device_lr)": not device_lr,
+        "observation normalisation's std is a new tensor after each update": normalised,
+    }
+    return applies, [why for why, blocks in blockers.items() if blocks]
+
+
 class GIMPPO(PPO):
     """rsl-rl PPO + the estimator update (HIMloco's recipe), for gimwarp's env."""
 
@@ -131,16 +144,10 @@ class GIMPPO(PPO):
             self.optimizer = opt_class(params, lr=lr, **fused)
         modules = [*self.actor.modules(), *self.critic.modules()]
         normalised = any(type(m).__name__ == "EmpiricalNormalization" for m in modules)
-        blockers = {
-            "it needs a CUDA device": torch.device(self.device).type != "cuda",
-            "it needs the sync-free update (device_lr)": not self.device_lr,
-            "it runs on one GPU (several all-reduce gradients in the step)": self.is_multi_gpu,
-            "observation normalisation's std is a new tensor after each update": normalised,
-        }
-        reasons = [why for why, applies in blockers.items() if applies]
-        if cuda_graph and reasons:
+        applies, reasons = graph_blockers(self.device, self.is_multi_gpu, self.device_lr, normalised)
+        if cuda_graph and applies and reasons:
             warnings.warn(f"ppo.cuda_graph is off for this run: {'; '.join(reasons)}", stacklevel=2)
-        self.cuda_graph = cuda_graph and not reasons
+        self.cuda_graph = cuda_graph and applies and not reasons
         """Replay the sync-free minibatch step as a CUDA graph (see the module docstring)."""
         self._graph: torch.cuda.CUDAGraph | None = None
         self._graph_batch = None

@@ -64,9 +64,11 @@ class PPOConfig:
     """Gradient-norm clip, of actor and critic each (rsl-rl 5 clips the two parameter sets apart;
     legged_gym's and HIMloco's one actor-critic module is clipped once, jointly): rsl-rl's as it
     ships, since the two networks share no parameter and have their own losses."""
-    cuda_graph: bool = False
+    cuda_graph: bool = True
     """Replay each PPO minibatch step (estimator + PPO, forward, backward, Adam) as one CUDA graph
-    on a single GPU (gimwarp.ppo); off until its GPU timing is measured. No effect on the CPU."""
+    on a single GPU (gimwarp.ppo): gimloco's learning 0.099 s per iteration against 0.151 s eager
+    at 4096 envs (H100, results/gpu_figures/2026-12-15e_h100/bl11*.log); gpu_tests checks that
+    it equals the eager update. No effect on the CPU or with several GPUs."""
 
 
 @dataclass
@@ -136,12 +138,11 @@ class TrainConfig:
     plus the upload; each needs its package, Neptune also NEPTUNE_API_TOKEN and NEPTUNE_USERNAME)."""
     log_project: str = "gimwarp"
     """The W&B or Neptune project the run goes to (unused by "tensorboard")."""
-    tf32_matmul: bool = False
+    tf32_matmul: bool = True
     """Let CUDA float32 matmuls (the MLPs' linear layers) and cuDNN convolutions (the TCN's) run on
-    TF32 tensor cores: 10-bit mantissa inputs, float32 accumulation. Off: both in full float32
+    TF32 tensor cores: 10-bit mantissa inputs, float32 accumulation. False: both in full float32
     (torch's own default runs convolutions in TF32 but matmuls not, which would favour the TCN
-    variant in Table IV). Process-wide, set when training starts; no effect on the CPU. Off until
-    its effect on learning is measured (gimwarp.bench_learning --tf32)."""
+    variant in Table IV). Process-wide, set when training starts; no effect on the CPU."""
 
     def validate(self) -> None:
         """`validate_train(self)`; config_io.apply_overrides calls it on its result."""

@@ -34,7 +34,7 @@ if [ "$checks" = 1 ]; then
   fi
   TAIL=8 check bench 200 python -m gimwarp.bench --device cuda --num-envs 4096 8192 16384 --steps 100 \
     --no-startup --json-out "$out/checks/bench.json"
-  graph=(); [ -f "$marker" ] && graph=(--cuda-graph --tf32)
+  graph=(--no-cuda-graph --no-tf32); [ -f "$marker" ] && graph=(--cuda-graph --tf32)
   TAIL=8 check bench_learning 170 python -m gimwarp.bench_learning --device cuda --num-envs 4096 --iterations 2 \
     --variants gimloco himloco himloco_tcn ppo "${graph[@]}" --json-out "$out/checks/bench_learning.json"
   # gimwarp.play on the GPU machine: its image has no OpenGL library; glvnd's EGL front end travels
@@ -46,10 +46,10 @@ if [ "$checks" = 1 ]; then
   check bench_guard 90 python -m gimwarp.bench --device cuda --num-envs 4096 --steps 100 --no-startup \
     --no-project-hfield-collision --json-out "$out/checks/bench_guard.json"
 fi
-if [ -f "$marker" ]; then
-  export TRAIN_ARGS="${TRAIN_ARGS:-} --overrides ppo.cuda_graph=true tf32_matmul=true"
+if [ -f "$marker" ]; then  # both are train.py's defaults
   echo "graph replay + TF32: on" | tee "$out/checks/graph.txt"
 else
+  export TRAIN_ARGS="${TRAIN_ARGS:-} --overrides ppo.cuda_graph=false tf32_matmul=false"
   echo "graph replay + TF32: off (gpu_tests/test_ppo_cuda.py did not pass)" | tee "$out/checks/graph.txt"
 fi
 left=$(( budget - ($(date +%s) - start) - 110 ))   # train.py start-up + export + copying

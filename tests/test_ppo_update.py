@@ -1,6 +1,7 @@
 """GIMPPO's sync-free update against rsl-rl's own update loop, from the same start."""
 
 import io
+import warnings
 
 import pytest
 import torch
@@ -8,7 +9,7 @@ from rsl_rl.models import MLPModel
 from rsl_rl.storage import RolloutStorage
 from tensordict import TensorDict
 
-from gimwarp.ppo import GIMPPO
+from gimwarp.ppo import GIMPPO, graph_blockers
 from tests.test_models import GAUSSIAN, NUM_ACTIONS, N, fake_obs, make_actor
 
 STEPS = 4
@@ -270,12 +271,27 @@ def test_a_minibatch_of_another_shape_is_not_copied():
     assert not _copy_batch(static, smaller) and torch.equal(static.actions, before)
 
 
-def test_cuda_graph_is_off_on_the_cpu():
+def _ppo_on_the_cpu(**kwargs) -> GIMPPO:
     actor, obs = make_actor("gimloco")
     critic = MLPModel(obs, {"critic": ["critic"]}, "critic", 1, hidden_dims=(64, 64))
     storage = RolloutStorage("rl", N, STEPS, obs, [NUM_ACTIONS], "cpu")
-    with pytest.warns(UserWarning, match="ppo.cuda_graph is off for this run: it needs a CUDA device"):
-        assert not GIMPPO(actor, critic, storage, cuda_graph=True).cuda_graph
+    return GIMPPO(actor, critic, storage, **kwargs)
+
+
+def test_cuda_graph_is_off_on_the_cpu_without_a_warning():
+    """The training config's default is on; a CPU run (every test, a laptop) must not warn of it."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert not _ppo_on_the_cpu(cuda_graph=True).cuda_graph
+
+
+def test_graph_blockers_name_only_the_config_choices():
+    assert graph_blockers("cpu", False, True, False) == (False, [])
+    assert graph_blockers("cuda:0", True, True, False) == (False, [])  # several GPUs: does not apply
+    assert graph_blockers("cuda", False, True, False) == (True, [])
+    applies, reasons = graph_blockers("cuda", False, False, True)
+    assert applies and len(reasons) == 2
+    assert "sync-free update (device_lr)" in reasons[0] and "normalisation" in reasons[1]
 
 
 @pytest.mark.parametrize("variant", ["gimloco", None])
