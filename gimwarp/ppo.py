@@ -175,10 +175,34 @@ class GIMPPO(PPO):
         super().process_env_step(obs, rewards, dones, extras)
 
     def update(self) -> dict[str, float]:
+        kl_rollout = None if self.actor.is_recurrent else self._rollout_kl()
         if self.device_lr:
-            return self._update_on_device()
-        if self.estimator is None:
-            return super().update()
+            losses = self._update_on_device()
+        elif self.estimator is None:
+            losses = super().update()
+        else:
+            losses = self._update_with_estimator()
+        if kl_rollout is not None:
+            losses["kl_rollout"] = float(kl_rollout)  # after the update's one host read
+        return losses
+
+    def _rollout_kl(self) -> torch.Tensor:
+        """KL between the policy the rollout stored and the same policy run again now, before any
+        step, on the rollout's first minibatch-size share of samples: zero up to rounding when
+        the update sees what the rollout saw (the observations, the estimator, the networks).
+        The adaptive schedule reads the KL as the update's own policy change, so a mismatch here
+        would be taken for a too-large step and hold the learning rate down. One forward, no
+        host read (logged as Loss/kl_rollout). Non-recurrent actors (a recurrent one needs the
+        rollout's hidden states)."""
+        n = max(1, self.storage.num_envs * self.storage.num_transitions_per_env // self.num_mini_batches)
+        with torch.no_grad():
+            obs = self.storage.observations.flatten(0, 1)[:n]
+            old = tuple(p.flatten(0, 1)[:n] for p in self.storage.distribution_params)
+            _update_distribution(self.actor, obs)
+            return self.actor.get_kl_divergence(old, self.actor.output_distribution_params).mean()
+
+    def _update_with_estimator(self) -> dict[str, float]:
+        """rsl-rl's own update loop, with the estimator step on each of its minibatches."""
         sums: dict[str, torch.Tensor | float] = dict.fromkeys(ESTIMATOR_LOGS, 0.0)
         parent_generator = self.storage.mini_batch_generator
         count = 0
@@ -215,7 +239,8 @@ class GIMPPO(PPO):
         estimator step first on every minibatch, and no host read until the end."""
         if not self._sums:
             zero = torch.zeros((), device=self.device)
-            names = ("value", "surrogate", "entropy") + (ESTIMATOR_LOGS if self.estimator is not None else ())
+            names = ("value", "surrogate", "entropy", "kl_mean")
+            names += ESTIMATOR_LOGS if self.estimator is not None else ()
             self._sums = {k: zero.clone() for k in names}
         for v in self._sums.values():
             v.zero_()
@@ -289,6 +314,7 @@ class GIMPPO(PPO):
                     if self.is_multi_gpu:
                         torch.distributed.all_reduce(kl_mean, op=torch.distributed.ReduceOp.SUM)
                         kl_mean /= self.gpu_world_size
+                    sums["kl_mean"] += kl_mean  # the schedule's input, logged as Loss/kl_mean
                     if self.gpu_global_rank == 0:
                         self._adapt_learning_rate(kl_mean)
                     if self.is_multi_gpu:

@@ -8,7 +8,7 @@
 # into OUT_DIR/checks/; training then replays PPO's minibatch step as a CUDA graph with TF32 matmuls
 # only if that test passed (OUT_DIR/checks/graph.txt says which). CHECKS=0 goes straight to training
 # with the graph on if logs/graph_ok exists from an earlier call (the warm machine's disk).
-# ONLY=NAME,NAME runs those checks alone (gpu_tests, bench, bench_learning, render, bench_guard).
+# ONLY=NAME,NAME runs those checks alone (gpu_tests, kl, bench, bench_learning, render, bench_guard).
 # Training: scripts/train_chunk.sh into OUT_DIR/train (RUN_SUFFIX as exported by the caller).
 set -u
 out=$1 variant=$2 terrain=$3 resume=${4:-} budget=${5:-585} checks=${6:-1}
@@ -32,6 +32,9 @@ if [ "$checks" = 1 ]; then
       "$out/checks/gpu_tests.txt" 2>/dev/null; then
     touch "$marker"
   fi
+  # the learning-rate schedule's inputs, graph replay and TF32 each on and off (session 19's run
+  # held the rate at its floor; scripts/probe_kl.py says why this is asked)
+  TAIL=24 check kl 240 python scripts/probe_kl.py --iterations 40 --out-dir logs/kl
   TAIL=8 check bench 200 python -m gimwarp.bench --device cuda --num-envs 4096 8192 16384 --steps 100 \
     --no-startup --json-out "$out/checks/bench.json"
   graph=(--no-cuda-graph --no-tf32); [ -f "$marker" ] && graph=(--cuda-graph --tf32)

@@ -15,11 +15,18 @@ from tests.test_models import GAUSSIAN, NUM_ACTIONS, N, fake_obs, make_actor
 STEPS = 4
 
 
-def _train(variant: str | None, device_lr: bool, iterations: int = 4, fused_reference: bool = True):
+def _train(
+    variant: str | None,
+    device_lr: bool,
+    iterations: int = 4,
+    fused_reference: bool = True,
+    device: str = "cpu",
+    cuda_graph: bool = False,
+):
     """(per-iteration loss dicts, learning rates, final parameters, algorithm) of a few PPO
-    iterations on random rollouts; variant None: a plain MLP actor (the ppo variant). With
-    fused_reference, rsl-rl's loop (device_lr False) gets fused Adam too, so that the two loops can
-    be compared bit for bit."""
+    iterations on random rollouts (a new observation every step); variant None: a plain MLP actor
+    (the ppo variant). With fused_reference, rsl-rl's loop (device_lr False) gets fused Adam too,
+    so that the two loops can be compared bit for bit."""
     torch.manual_seed(0)
     if variant is None:
         obs = fake_obs()
@@ -29,7 +36,8 @@ def _train(variant: str | None, device_lr: bool, iterations: int = 4, fused_refe
     else:
         actor, obs = make_actor(variant)
     critic = MLPModel(obs, {"critic": ["critic"]}, "critic", 1, hidden_dims=(64, 64))
-    storage = RolloutStorage("rl", N, STEPS, obs, [NUM_ACTIONS], "cpu")
+    actor, critic, obs = actor.to(device), critic.to(device), obs.to(device)
+    storage = RolloutStorage("rl", N, STEPS, obs, [NUM_ACTIONS], device)
     ppo = GIMPPO(
         actor,
         critic,
@@ -40,23 +48,28 @@ def _train(variant: str | None, device_lr: bool, iterations: int = 4, fused_refe
         schedule="adaptive",
         desired_kl=0.01,
         device_lr=device_lr,
+        cuda_graph=cuda_graph,
+        device=device,
     )
     assert ppo.device_lr == device_lr
     if not device_lr and fused_reference:
         ppo.optimizer = torch.optim.Adam(ppo.optimizer.param_groups[0]["params"], lr=1e-3, fused=True)
         if ppo.estimator is not None:
             ppo.estimator_optimizer = torch.optim.Adam(ppo.estimator.parameters(), lr=1e-3, fused=True)
-    gen = torch.Generator().manual_seed(1)
+    gen = torch.Generator(device=device).manual_seed(1)
+    zeros = torch.zeros(N, dtype=torch.long, device=device)
     losses, lrs = [], []
     for it in range(iterations):
         # Reseeded per iteration: rsl-rl's update draws (and drops) an action sample per minibatch,
         # GIMPPO's does not, so the global stream after an update differs between the two loops.
         torch.manual_seed(2 + it)
-        for step in range(STEPS):
-            ppo.act(obs.clone())
-            obs = fake_obs(variant or "gimloco", seed=100 * it + step + 1)
-            ppo.process_env_step(obs, torch.randn(N, generator=gen), torch.zeros(N, dtype=torch.long), {})
-        ppo.compute_returns(obs)
+        # under inference mode, as rsl-rl's runner collects (and as a graph capture needs)
+        with torch.inference_mode():
+            for step in range(STEPS):
+                ppo.act(obs.clone())
+                obs = fake_obs(variant or "gimloco", seed=100 * it + step + 1).to(device)
+                ppo.process_env_step(obs, torch.randn(N, generator=gen, device=device), zeros, {})
+            ppo.compute_returns(obs)
         losses.append(ppo.update())
         lrs.append(ppo.learning_rate)
     params = torch.cat([p.detach().flatten() for p in [*actor.parameters(), *critic.parameters()]])
@@ -74,7 +87,7 @@ def test_device_update_is_rsl_rl_update_bit_for_bit(variant):
     assert torch.equal(params, ref_params)
     # rsl-rl sums the minibatch losses as Python floats, this loop as float32 tensors on the device
     for ref, got in zip(ref_losses, losses, strict=True):
-        assert got.keys() == ref.keys()
+        assert got.keys() - {"kl_mean"} == ref.keys()  # rsl-rl's loop keeps its KL to itself
         for k in ref:
             assert got[k] == pytest.approx(ref[k], rel=1e-6, abs=1e-9), k
 
@@ -87,6 +100,34 @@ def test_device_update_is_close_to_stock_rsl_rl():
     torch.testing.assert_close(params, ref_params, rtol=1e-3, atol=1e-4)
     for k in ref_losses[-1]:
         assert losses[-1][k] == pytest.approx(ref_losses[-1][k], rel=1e-4, abs=1e-6), k
+
+
+@pytest.mark.parametrize("device_lr", [True, False])
+def test_rollout_kl_is_zero_when_the_update_sees_the_rollout(device_lr):
+    """Loss/kl_rollout, the stored policy against the same policy run again before the update's
+    first step: zero up to rounding (the rollout's 8-row batches against one of 16 rows), in
+    every iteration; the schedule's own KL (Loss/kl_mean) measures real steps and is not."""
+    losses, _, _, _ = _train("gimloco", device_lr=device_lr)
+    for loss in losses:
+        assert 0.0 <= loss["kl_rollout"] < 1e-10, loss["kl_rollout"]
+        if device_lr:
+            assert loss["kl_mean"] > 1e-6
+
+
+def test_rollout_kl_sees_observations_that_changed_after_the_rollout():
+    """The check has teeth: a stored observation that is not what the policy acted on (a buffer
+    written after the rollout read it) shows as a KL the size of a real policy step."""
+    _, _, _, ppo = _train("gimloco", device_lr=True, iterations=1)
+    gen = torch.Generator().manual_seed(5)
+    obs = fake_obs()
+    with torch.inference_mode():
+        for _ in range(STEPS):
+            ppo.act(obs.clone())
+            ppo.process_env_step(obs, torch.randn(N, generator=gen), torch.zeros(N, dtype=torch.long), {})
+    assert ppo._rollout_kl() < 1e-10
+    gim = ppo.storage.observations["gim"]
+    gim.add_(0.5 * torch.randn(gim.shape, generator=gen))
+    assert ppo._rollout_kl() > 1e-3
 
 
 @pytest.mark.parametrize("device_lr", [True, False])

@@ -31,12 +31,15 @@ def test_every_variant_trains_with_finite_losses(tmp_path, variant):
     if variant != "ppo":
         assert "estimator_optimizer_state_dict" in ckpt
     run = tmp_path / variant / "run"
-    losses = ["Loss/value", "Loss/surrogate", "Loss/entropy"]
+    losses = ["Loss/value", "Loss/surrogate", "Loss/entropy", "Loss/kl_mean", "Loss/kl_rollout"]
     losses += [] if variant == "ppo" else ["Loss/estimator_velocity", "Loss/estimator_swap"]
     scalars = read_scalars(str(run))
     for tag in losses:
         steps, values = scalars[tag]
         assert steps.tolist() == [0, 1] and np.isfinite(values).all(), tag
+    # what the real env's rollout stored is what the update sees (a race or an in-place write of
+    # an observation buffer after the policy read it would show here)
+    assert (scalars["Loss/kl_rollout"][1] < 1e-8).all(), scalars["Loss/kl_rollout"][1]
     # The second iteration's update moved the policy and, beside it, the estimator.
     before = torch.load(run / "model_0.pt", weights_only=False)["actor_state_dict"]
     moved = {k for k, v in ckpt["actor_state_dict"].items() if not torch.equal(v, before[k])}
