@@ -141,7 +141,8 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
                 rng = np.random.default_rng(cfg.seed)
                 start = rng.integers(0, self.max_episode_length, n).astype(np.int32)
                 self.episode_step.assign(start)
-                # these first episodes were given only the rest of an episode (curriculum rule)
+                # these first episodes were given only the rest of an episode: they move no
+                # terrain level (kernels.curriculum)
                 self.episode_given_s.assign(((self.max_episode_length - start) * self.dt).astype(np.float32))
             else:
                 self.episode_given_s.fill_(cfg.episode_length_s)

@@ -7,10 +7,12 @@ the distance it walked from its tile origin with the tile and with its command:
     down  = distance < |cmd_xy| * given_s / 2   and not up
     level = level + up - down, clipped below at 0; a level past the top becomes U{0..num_levels-1}
 
-given_s is the episode's full length (legged_gym's rule) except for episodes that began part-way,
-at a random episode step (the first episodes of a run or a resume, which spread the time-outs):
-those were given only the rest of an episode, and asking them the full distance demoted every robot
-whose first episode happened to be short (a dip of half a level at each resume).
+given_s is the episode's full length (legged_gym's rule). An episode that began part-way, at a random
+episode step (the first episode of each env in a run or after a resume, which spreads the
+time-outs), moves no level: it was given only the rest of an episode, too short for the 4 m of a
+promotion but not for a fall, so counting it demoted robots that a whole episode would have
+promoted. Asking it the full distance cost half a level at each resume (session 9); asking it the
+distance of its own time still cost 0.1-0.2 (session 19's H200 run, iterations 660 and 2366).
 
 An episode ended by a diverged state (kernels.state: NaN or exploded contacts, a simulator fault)
 moves no level: its end position is the fault's, not the robot's walk (an exploded base can land
@@ -64,9 +66,11 @@ def _move_terrain_levels(
     # the distance the command asked for, with the command held at the end of the episode and the
     # whole time the episode was given (legged_gym): an early fall or a mid-episode change to a
     # faster command both count against the robot
-    asked = wp.length(wp.vec2(c[0], c[1])) * episode_given_s[worldid] * 0.5
+    asked = wp.length(wp.vec2(c[0], c[1])) * episode_length_s * 0.5
+    # began part-way: given less than a whole episode (1 ms of slack, far below one env step)
+    part_way = episode_length_s - episode_given_s[worldid] > 1.0e-3
     episode_given_s[worldid] = episode_length_s  # the next episode starts at step 0
-    if diverged[worldid] != 0:
+    if diverged[worldid] != 0 or part_way:
         return
     level = terrain_level_out[worldid]
     if distance > 0.5 * tile_size:
@@ -109,7 +113,8 @@ def update_terrain_levels(
       env_origin: (nworld,) vec3 origin of the tile the episode started on.
       command: (nworld,) vec3 the env's last command; only |(vx, vy)| is used.
       episode_given_s: (nworld,) float seconds the ending episode was given (episode_length_s,
-        less where it began part-way); read, then set to episode_length_s where done.
+        less where it began part-way: those move no level); read, then set to episode_length_s
+        where done.
       terrain_level_out: (nworld,) int terrain row, read and updated in place.
     """
     wp.launch(

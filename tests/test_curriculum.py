@@ -19,15 +19,15 @@ LEVELS = 10
 
 
 def _levels_reference(done, base_pos, origin, command, level, given_s=None):
-    """legged_gym's rule, with the ask over the time each episode was given (default: the full
-    episode), except the random level past the top (returned as -1 here)."""
+    """legged_gym's rule for whole episodes (given_s, default all, equal to EPISODE_S), except the
+    random level past the top (returned as -1 here); an episode that began part-way stays."""
     given_s = np.full(len(level), EPISODE_S) if given_s is None else given_s
     distance = np.linalg.norm(base_pos[:, :2] - origin[:, :2], axis=1)
     up = distance > TILE / 2
-    down = (distance < np.linalg.norm(command[:, :2], axis=1) * given_s * 0.5) & ~up
+    down = (distance < np.linalg.norm(command[:, :2], axis=1) * EPISODE_S * 0.5) & ~up
     new = np.maximum(level + up.astype(int) - down.astype(int), 0)
     new[new >= LEVELS] = -1
-    return np.where(done != 0, new, level)
+    return np.where((done != 0) & (given_s == EPISODE_S), new, level)
 
 
 def _update_levels(
@@ -97,23 +97,28 @@ def test_terrain_level_hand_built_cases(device):
     assert np.array_equal(_update_levels(device, np.zeros(n), base_pos, origins, command, level), level)
 
 
-def test_an_episode_that_began_part_way_is_asked_for_its_own_time(device):
-    # 1 m/s forward, 2.5 m walked: a full 20 s episode asked 10 m (down); one given 4 s asked 2 m
-    origin = np.zeros((2, 3), F)
-    base_pos = np.array([[2.5, 0.0, 0.0]] * 2, F)
-    command = np.array([[1.0, 0.0, 0.0]] * 2, F)
-    given_s = np.array([EPISODE_S, 4.0])
+def test_an_episode_that_began_part_way_moves_no_level(device):
+    # 1 m/s forward: 2.5 m walked (a whole 20 s episode asked 10 m: down) and 6 m (up), each in a
+    # whole episode and in ones given 4 s and 19.98 s (one env step short of whole)
+    origin = np.zeros((6, 3), F)
+    base_pos = np.array([[2.5, 0.0, 0.0]] * 3 + [[6.0, 0.0, 0.0]] * 3, F)
+    command = np.array([[1.0, 0.0, 0.0]] * 6, F)
+    given_s = np.array([EPISODE_S, 4.0, 19.98] * 2)
     cases = [
-        (np.ones(2), [2, 3], [EPISODE_S, EPISODE_S]),  # done: the next episodes are whole
-        (np.zeros(2), [3, 3], [EPISODE_S, 4.0]),  # not done: neither the level nor the time moves
+        (np.ones(6), [2, 3, 3, 4, 3, 3], [EPISODE_S] * 6),  # done: the next episodes are whole
+        (np.zeros(6), [3] * 6, given_s.tolist()),  # not done: neither the level nor the time moves
     ]
     for done, levels, given_after in cases:
         given_out = []
         got = _update_levels(
-            device, done, base_pos, origin, command, np.array([3, 3]), given_s=given_s, given_out=given_out
+            device, done, base_pos, origin, command, np.full(6, 3), given_s=given_s, given_out=given_out
         )
         assert got.tolist() == levels
-        assert given_out[0].tolist() == given_after
+        np.testing.assert_allclose(given_out[0], given_after, rtol=1e-6)
+        assert (
+            got.tolist()
+            == _levels_reference(done, base_pos, origin, command, np.full(6, 3), given_s).tolist()
+        )
 
 
 def test_a_diverged_episode_moves_no_level(device):
@@ -138,7 +143,8 @@ def test_terrain_levels_match_numpy(device):
     base_pos = (origin + rng.uniform(-7, 7, (n, 3))).astype(F)
     command = rng.uniform(-1, 1, (n, 3)).astype(F)
     level = rng.integers(0, LEVELS, n).astype(np.int32)
-    given_s = rng.uniform(0.1, EPISODE_S, n).astype(F)
+    # a quarter began part-way
+    given_s = np.where(rng.uniform(size=n) < 0.25, rng.uniform(0.1, EPISODE_S - 0.02, n), EPISODE_S).astype(F)
     got = _update_levels(device, done, base_pos, origin, command, level, given_s=given_s)
     ref = _levels_reference(done, base_pos, origin, command, level, given_s)
     top = ref == -1
