@@ -109,11 +109,15 @@ class GIMPPO(PPO):
         estimator_max_grad_norm: float = 10.0,
         device_lr: bool = True,
         cuda_graph: bool = False,
+        estimator_after_ppo: bool = False,
         **kwargs,
     ):
         super().__init__(actor, critic, storage, **kwargs)
         self.estimator = getattr(self._raw_actor, "estimator", None)
         self.estimator_max_grad_norm = estimator_max_grad_norm
+        self.estimator_after_ppo = estimator_after_ppo and self.estimator is not None
+        """The estimator's steps after PPO's epochs instead of one before each PPO step (the
+        recipe): PPO then sees the rollout's estimator, and its KL only its own step."""
         opt_class = type(self.optimizer)
         # device_lr False keeps rsl-rl's own update loop (kept to compare the two).
         self.device_lr = (
@@ -145,6 +149,8 @@ class GIMPPO(PPO):
         modules = [*self.actor.modules(), *self.critic.modules()]
         normalised = any(type(m).__name__ == "EmpiricalNormalization" for m in modules)
         applies, reasons = graph_blockers(self.device, self.is_multi_gpu, self.device_lr, normalised)
+        if self.estimator_after_ppo:
+            reasons.append("the estimator's steps after PPO's (estimator_after_ppo) are not captured")
         if cuda_graph and applies and reasons:
             warnings.warn(f"ppo.cuda_graph is off for this run: {'; '.join(reasons)}", stacklevel=2)
         self.cuda_graph = cuda_graph and applies and not reasons
@@ -187,13 +193,17 @@ class GIMPPO(PPO):
         return losses
 
     def _rollout_kl(self) -> torch.Tensor:
-        """KL between the policy the rollout stored and the same policy run again now, before any
-        step, on the rollout's first minibatch-size share of samples: zero up to rounding when
-        the update sees what the rollout saw (the observations, the estimator, the networks).
-        The adaptive schedule reads the KL as the update's own policy change, so a mismatch here
-        would be taken for a too-large step and hold the learning rate down. One forward, no
-        host read (logged as Loss/kl_rollout). Non-recurrent actors (a recurrent one needs the
-        rollout's hidden states)."""
+        """KL between the policy the rollout stored and the policy as it is now, on the rollout's
+        first minibatch-size share of samples. One forward, no host read. Non-recurrent actors (a
+        recurrent one needs the rollout's hidden states).
+
+        Before the update's first step (Loss/kl_rollout) it is zero up to rounding when the
+        update sees what the rollout saw (the observations, the estimator, the networks): the
+        adaptive schedule reads the KL as the update's own policy change, so a mismatch would be
+        taken for a too-large step and hold the learning rate down. After the update
+        (Loss/kl_update, sync-free loop) it is how far the update moved the acting policy, its
+        estimator's steps included, which the schedule's KL (Loss/kl_mean) leaves out where the
+        estimator steps after PPO (estimator_after_ppo)."""
         n = max(1, self.storage.num_envs * self.storage.num_transitions_per_env // self.num_mini_batches)
         with torch.no_grad():
             obs = self.storage.observations.flatten(0, 1)[:n]
@@ -210,10 +220,17 @@ class GIMPPO(PPO):
         def with_estimator_step(num_mini_batches, num_epochs=8):
             nonlocal count
             for batch in parent_generator(num_mini_batches, num_epochs):
-                for key, value in self._update_estimator(batch.observations).items():
-                    sums[key] += value
-                count += 1
+                if not self.estimator_after_ppo:
+                    for key, value in self._update_estimator(batch.observations).items():
+                        sums[key] += value
+                    count += 1
                 yield batch
+            # after PPO's last minibatch, before the parent clears the storage
+            if self.estimator_after_ppo:
+                for batch in parent_generator(num_mini_batches, num_epochs):
+                    for key, value in self._update_estimator(batch.observations).items():
+                        sums[key] += value
+                    count += 1
 
         # The parent's update loop stays untouched: its minibatches pass through the estimator step.
         self.storage.mini_batch_generator = with_estimator_step
@@ -236,7 +253,8 @@ class GIMPPO(PPO):
 
     def _update_on_device(self) -> dict[str, float]:
         """The PPO epochs of rsl-rl's update (non-recurrent, no RND / symmetry), with the
-        estimator step first on every minibatch, and no host read until the end."""
+        estimator step first on every minibatch (or, estimator_after_ppo, all of its steps after
+        PPO's, as many, over a new shuffle), and no host read until the end."""
         if not self._sums:
             zero = torch.zeros((), device=self.device)
             names = ("value", "surrogate", "entropy", "kl_mean")
@@ -251,12 +269,17 @@ class GIMPPO(PPO):
             else:
                 self._minibatch_step(batch, self._sums)
             count += 1
+        if self.estimator_after_ppo:
+            for batch in self.storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs):
+                for key, value in self._update_estimator(batch.observations).items():
+                    self._sums[key] += value
+        kl_update = self._rollout_kl()  # what this update changed, the estimator's steps included
         obs = self.storage.observations.flatten(0, 1)
         self.actor.update_normalization(obs)
         self.critic.update_normalization(obs)
         self.storage.clear()
         self.learning_rate = float(self._lr)  # the one host read, for the runner's log
-        return {k: float(v) / max(count, 1) for k, v in self._sums.items()}
+        return {**{k: float(v) / max(count, 1) for k, v in self._sums.items()}, "kl_update": float(kl_update)}
 
     def _graph_step(self, batch) -> None:
         """One minibatch step: eager during the warm-up, then captured once and replayed."""
@@ -289,7 +312,7 @@ class GIMPPO(PPO):
     def _minibatch_step(self, batch, sums: dict[str, torch.Tensor]) -> None:
         """The estimator step, then PPO's, on one minibatch; the losses are added to `sums` in
         place. No host reads, and no writes to `batch` (a captured graph's inputs)."""
-        if self.estimator is not None:
+        if self.estimator is not None and not self.estimator_after_ppo:
             for key, value in self._update_estimator(batch.observations).items():
                 sums[key] += value
         advantages = batch.advantages

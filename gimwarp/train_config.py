@@ -64,6 +64,14 @@ class PPOConfig:
     """Gradient-norm clip, of actor and critic each (rsl-rl 5 clips the two parameter sets apart;
     legged_gym's and HIMloco's one actor-critic module is clipped once, jointly): rsl-rl's as it
     ships, since the two networks share no parameter and have their own losses."""
+    estimator_after_ppo: bool = False
+    """False (the recipe, HIMloco): one estimator step before each PPO minibatch step, at PPO's
+    learning rate. True: PPO's epochs first, on the rollout's estimator, then as many estimator
+    steps. The estimator's steps move the policy's inputs (v_hat, z) and so its actions; in the
+    recipe's order PPO's KL counts that, and the adaptive schedule lowers the rate for it. From
+    session 19's grid checkpoint at iteration 660 (CPU, 4096 envs), the schedule read a KL of
+    0.021-0.026 at the 1e-5 floor, 0.007-0.008 with the estimator's steps left out (NOTES.md).
+    Not yet compared in training; no graph replay (the steps run eagerly)."""
     cuda_graph: bool = True
     """Replay each PPO minibatch step (estimator + PPO, forward, backward, Adam) as one CUDA graph
     on a single GPU (gimwarp.ppo): gimloco's learning 0.099 s per iteration against 0.151 s eager

@@ -22,6 +22,7 @@ def _train(
     fused_reference: bool = True,
     device: str = "cpu",
     cuda_graph: bool = False,
+    **ppo_kwargs,
 ):
     """(per-iteration loss dicts, learning rates, final parameters, algorithm) of a few PPO
     iterations on random rollouts (a new observation every step); variant None: a plain MLP actor
@@ -50,6 +51,7 @@ def _train(
         device_lr=device_lr,
         cuda_graph=cuda_graph,
         device=device,
+        **ppo_kwargs,
     )
     assert ppo.device_lr == device_lr
     if not device_lr and fused_reference:
@@ -87,7 +89,7 @@ def test_device_update_is_rsl_rl_update_bit_for_bit(variant):
     assert torch.equal(params, ref_params)
     # rsl-rl sums the minibatch losses as Python floats, this loop as float32 tensors on the device
     for ref, got in zip(ref_losses, losses, strict=True):
-        assert got.keys() - {"kl_mean"} == ref.keys()  # rsl-rl's loop keeps its KL to itself
+        assert got.keys() - {"kl_mean", "kl_update"} == ref.keys()  # rsl-rl's loop keeps its KL
         for k in ref:
             assert got[k] == pytest.approx(ref[k], rel=1e-6, abs=1e-9), k
 
@@ -128,6 +130,36 @@ def test_rollout_kl_sees_observations_that_changed_after_the_rollout():
     gim = ppo.storage.observations["gim"]
     gim.add_(0.5 * torch.randn(gim.shape, generator=gen))
     assert ppo._rollout_kl() > 1e-3
+
+
+def _policy_and_critic(ppo: GIMPPO) -> torch.Tensor:
+    params = [*ppo._raw_actor.policy_parameters(), *ppo.critic.parameters()]
+    return torch.cat([p.detach().flatten() for p in params])
+
+
+@pytest.mark.parametrize("device_lr", [True, False])
+def test_estimator_after_ppo_leaves_ppo_the_rollouts_estimator(monkeypatch, device_lr):
+    """estimator_after_ppo: PPO's epochs run on the estimator the rollout used, so the policy and
+    critic come out of the update exactly as if the estimator had not trained at all; it trains
+    after them, as many steps, in both update loops."""
+    _, lrs, _, trained = _train("gimloco", device_lr=device_lr, iterations=1, estimator_after_ppo=True)
+    steps = []
+    monkeypatch.setattr(GIMPPO, "_update_estimator", lambda self, obs: steps.append(1) or {})
+    _, frozen_lrs, _, frozen = _train("gimloco", device_lr=device_lr, iterations=1, estimator_after_ppo=True)
+    assert len(steps) == 2 * 2  # epochs x minibatches, after PPO's
+    assert lrs == frozen_lrs
+    assert torch.equal(_policy_and_critic(trained), _policy_and_critic(frozen))
+    pairs = zip(trained.estimator.parameters(), frozen.estimator.parameters(), strict=True)
+    assert all(not torch.equal(a, b) for a, b in pairs)  # and the estimator did train
+
+
+def test_kl_update_measures_the_whole_update():
+    """Loss/kl_update: the acting policy after the update against the rollout's, on the same
+    samples; it moved (4 PPO steps at 1e-3), not by more than a trust region's order."""
+    for after in (False, True):
+        losses, _, _, ppo = _train("gimloco", device_lr=True, estimator_after_ppo=after)
+        assert ppo.estimator_after_ppo == after and not ppo.cuda_graph
+        assert all(1e-6 < loss["kl_update"] < 1.0 for loss in losses), [loss["kl_update"] for loss in losses]
 
 
 @pytest.mark.parametrize("device_lr", [True, False])
