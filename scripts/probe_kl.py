@@ -1,11 +1,15 @@
-"""The learning-rate schedule's inputs on the GPU, graph replay and TF32 each on and off.
+"""The learning-rate schedule's inputs on the GPU: the defaults, eager float32, and the estimator's
+steps after PPO's.
 
 Session 19's grid run (H200, graph replay + TF32) held PPO's adaptive learning rate at its 1e-5
-floor for 81-87 % of iterations 200-1000, the CPU runs of the same code for 1-12 %: a KL the
-schedule reads as too large a step although, at 1e-5, the steps are tiny. This trains gimloco for
-a few iterations per setting, in a process each, and prints per block of iterations the learning
-rate, the schedule's KL (Loss/kl_mean) and the KL of the stored policy against its rerun before
-the first step (Loss/kl_rollout: zero up to rounding when the update sees what the rollout saw).
+floor for 81-87 % of iterations 200-1000, the CPU runs of 512 envs for 1-12 %: a KL that the
+schedule reads as too large a step although, at 1e-5, the steps are tiny. On the CPU at 4096 envs,
+from that run's checkpoint, the same KL came back without graph or TF32, two thirds of it from the
+estimator's steps (NOTES.md, session 19). This trains gimloco for a few iterations per setting, in a
+process each, and prints per block of iterations the learning rate, the schedule's KL
+(Loss/kl_mean), the KL of the stored policy against its rerun before the first step
+(Loss/kl_rollout: zero up to rounding when the update sees what the rollout saw), what the whole
+update moved (Loss/kl_update) and NLTS.
 
     python scripts/probe_kl.py --iterations 40 --out-dir logs/kl
 """
@@ -22,10 +26,10 @@ from gimwarp.tables import read_scalars
 
 SETTINGS = {
     "graph_tf32": "ppo.cuda_graph=true tf32_matmul=true",
-    "graph_fp32": "ppo.cuda_graph=true tf32_matmul=false",
-    "eager_tf32": "ppo.cuda_graph=false tf32_matmul=true",
     "eager_fp32": "ppo.cuda_graph=false tf32_matmul=false",
+    "estimator_after": "ppo.estimator_after_ppo=true tf32_matmul=true",
 }
+COLUMNS = "iterations | lr (geometric mean) | at the 1e-5 floor | kl_mean | kl_rollout max | kl_update | NLTS"
 
 
 @dataclasses.dataclass
@@ -33,7 +37,7 @@ class Args:
     iterations: int = 40
     """Learning iterations per setting."""
     settings: tuple[str, ...] = tuple(SETTINGS)
-    """Which of graph_tf32, graph_fp32, eager_tf32, eager_fp32 to run."""
+    """Which of graph_tf32 (the defaults), eager_fp32, estimator_after to run."""
     num_envs: int = 4096
     """Envs per run."""
     terrain: str = "grid"
@@ -44,6 +48,8 @@ class Args:
     """Log folder of the runs (train.py --log-dir)."""
     device: str = "cuda"
     """Device of the runs."""
+    resume: str | None = None
+    """A checkpoint every setting resumes from (train.py --resume); None: fresh runs."""
 
 
 def main(args: Args) -> None:
@@ -54,7 +60,9 @@ def main(args: Args) -> None:
         cmd = [sys.executable, "train.py", "--variant", "gimloco", "--terrain", args.terrain]
         cmd += ["--num-envs", str(args.num_envs), "--max-iterations", str(args.iterations)]
         cmd += ["--device", args.device, "--log-dir", args.out_dir, "--run-name", name, "--no-export"]
-        cmd += ["--save-interval", str(10 * args.iterations), "--overrides", *SETTINGS[name].split()]
+        cmd += ["--save-interval", str(10 * args.iterations), "--no-checkpoint-env-state"]
+        cmd += ["--resume", args.resume] if args.resume else []
+        cmd += ["--overrides", *SETTINGS[name].split()]
         print("==", " ".join(cmd), flush=True)
         done = subprocess.run(cmd, capture_output=True, text=True)
         if done.returncode != 0:
@@ -62,13 +70,16 @@ def main(args: Args) -> None:
             continue
         s = read_scalars(os.path.join(args.out_dir, "gimloco", name))
         steps, lr = s["Loss/learning_rate"]
-        kl, kl_rollout = s["Loss/kl_mean"][1], s["Loss/kl_rollout"][1]
-        print(f"{name}: iterations | lr (geometric mean) | at the 1e-5 floor | kl_mean | kl_rollout max")
+        kl, kl_rollout, kl_update = (s[f"Loss/{k}"][1] for k in ("kl_mean", "kl_rollout", "kl_update"))
+        nlts_at = dict(zip(*(a.tolist() for a in s["Metrics/NLTS"]), strict=True))  # finite ones only
+        nlts = np.array([nlts_at.get(int(t), np.nan) for t in steps])
+        print(f"{name}: {COLUMNS}")
         for a in range(0, len(steps), args.block):
             b = slice(a, a + args.block)
             print(
                 f"  {steps[a]:4d}-{steps[b][-1]:4d} | {np.exp(np.log(lr[b]).mean()):.2e} | "
-                f"{(lr[b] <= 1.01e-5).mean():4.0%} | {kl[b].mean():.2e} | {kl_rollout[b].max():.2e}"
+                f"{(lr[b] <= 1.01e-5).mean():4.0%} | {kl[b].mean():.2e} | {kl_rollout[b].max():.2e} | "
+                f"{kl_update[b].mean():.2e} | {np.nanmean(nlts[b]):.3f}"
             )
 
 
