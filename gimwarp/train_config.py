@@ -70,8 +70,10 @@ class PPOConfig:
     steps. The estimator's steps move the policy's inputs (v_hat, z) and so its actions; in the
     recipe's order PPO's KL counts that, and the adaptive schedule lowers the rate for it. From
     session 19's grid checkpoint at iteration 660 (CPU, 4096 envs), the schedule read a KL of
-    0.021-0.026 at the 1e-5 floor, 0.007-0.008 with the estimator's steps left out (NOTES.md).
-    Not yet compared in training; no graph replay (the steps run eagerly)."""
+    0.021-0.026 at the 1e-5 floor in the recipe's order, 0.007-0.008 in this one, whose estimator
+    steps then moved the acting policy by 0.05-0.08 per update (Loss/kl_update; 0.01-0.02 in the
+    recipe's order). Not yet compared in training (NOTES.md, session 19); no graph replay (the
+    steps run eagerly)."""
     cuda_graph: bool = True
     """Replay each PPO minibatch step (estimator + PPO, forward, backward, Adam) as one CUDA graph
     on a single GPU (gimwarp.ppo): gimloco's learning 0.099 s per iteration against 0.151 s eager

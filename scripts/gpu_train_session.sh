@@ -52,7 +52,13 @@ fi
 if [ -f "$marker" ]; then  # both are train.py's defaults
   echo "graph replay + TF32: on" | tee "$out/checks/graph.txt"
 else
-  export TRAIN_ARGS="${TRAIN_ARGS:-} --overrides ppo.cuda_graph=false tf32_matmul=false"
+  # one --overrides flag (a second would replace the first): joined to the caller's, which must
+  # then come last in TRAIN_ARGS
+  if [[ "${TRAIN_ARGS:-}" == *--overrides* ]]; then
+    export TRAIN_ARGS="$TRAIN_ARGS ppo.cuda_graph=false tf32_matmul=false"
+  else
+    export TRAIN_ARGS="${TRAIN_ARGS:-} --overrides ppo.cuda_graph=false tf32_matmul=false"
+  fi
   echo "graph replay + TF32: off (gpu_tests/test_ppo_cuda.py did not pass)" | tee "$out/checks/graph.txt"
 fi
 left=$(( budget - ($(date +%s) - start) - 110 ))   # train.py start-up + export + copying
