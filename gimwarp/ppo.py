@@ -110,6 +110,7 @@ class GIMPPO(PPO):
         device_lr: bool = True,
         cuda_graph: bool = False,
         estimator_after_ppo: bool = False,
+        estimator_learning_rate: float | None = None,
         **kwargs,
     ):
         super().__init__(actor, critic, storage, **kwargs)
@@ -138,11 +139,20 @@ class GIMPPO(PPO):
         )
         lr = self._lr if self.device_lr else self.learning_rate
         fused = {"fused": True} if self.device_lr else {}
+        # None: the estimator steps at PPO's rate (the recipe); else at this fixed rate (a tensor
+        # on the device for the sync-free loop, as fused Adam reads PPO's)
+        self._estimator_lr = None
+        if estimator_learning_rate is not None:
+            self._estimator_lr = float(estimator_learning_rate)
+            if self.device_lr:
+                self._estimator_lr = torch.tensor(self._estimator_lr, dtype=lr_dtype, device=self.device)
         if self.estimator is not None:
             # PPO's optimiser gets the policy's parameters only: the estimator has its own Adam.
             params = itertools.chain(self._raw_actor.policy_parameters(), self._raw_critic.parameters())
             self.optimizer = opt_class(params, lr=lr, **fused)
-            self.estimator_optimizer = torch.optim.Adam(self.estimator.parameters(), lr=lr, **fused)
+            self.estimator_optimizer = torch.optim.Adam(
+                self.estimator.parameters(), lr=self._estimator_rate(), **fused
+            )
         elif self.device_lr:
             params = list(dict.fromkeys(itertools.chain(self.actor.parameters(), self.critic.parameters())))
             self.optimizer = opt_class(params, lr=lr, **fused)
@@ -161,6 +171,13 @@ class GIMPPO(PPO):
         self._sums: dict[str, torch.Tensor] = {}
         if self.cuda_graph:
             self._capturable()
+
+    def _estimator_rate(self):
+        """The estimator's learning rate: its own if set, else PPO's (the tensor the sync-free
+        loop adapts in place, or rsl-rl's float)."""
+        if self._estimator_lr is not None:
+            return self._estimator_lr
+        return self._lr if self.device_lr else self.learning_rate
 
     def _optimizers(self) -> list[torch.optim.Optimizer]:
         return [self.optimizer] + ([self.estimator_optimizer] if self.estimator is not None else [])
@@ -370,7 +387,7 @@ class GIMPPO(PPO):
     def _update_estimator(self, obs: TensorDict) -> dict[str, torch.Tensor]:
         for group in self.estimator_optimizer.param_groups:
             # rsl-rl's loop adapts the float self.learning_rate; the sync-free one the tensor in place
-            group["lr"] = self._lr if self.device_lr else self.learning_rate
+            group["lr"] = self._estimator_rate()
         losses = self.estimator.loss(self._raw_actor.estimator_source(obs), obs["estimator_target"])
         self.estimator_optimizer.zero_grad()
         losses["total"].backward()
@@ -414,8 +431,9 @@ class GIMPPO(PPO):
             self._lr.fill_(float(self.optimizer.param_groups[0]["lr"]))
             self.learning_rate = float(self._lr)
             for opt in self._optimizers():
+                rate = self._estimator_rate() if opt is not self.optimizer else self._lr
                 for group in opt.param_groups:
-                    group.update(lr=self._lr, fused=True, foreach=None)
+                    group.update(lr=rate, fused=True, foreach=None)
                     for p in group["params"]:
                         state = opt.state.get(p, {})
                         if "step" in state:

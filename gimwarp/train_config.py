@@ -118,6 +118,11 @@ class EstimatorConfig:
     """Sinkhorn-Knopp iterations."""
     max_grad_norm: float = 10.0
     """Gradient-norm clip of the estimator's own Adam step."""
+    learning_rate: float | None = None
+    """None (the recipe): the estimator's Adam steps at PPO's learning rate, adaptive schedule and
+    all. A number: that rate, fixed. Its steps move the velocity estimate, a policy input, and with
+    it the actions (session 19: a KL of 0.009 over two updates at 1e-5, NOTES.md); a slower
+    estimator leaves more of the schedule's KL to the policy's own steps."""
 
 
 @dataclass
@@ -263,6 +268,9 @@ def validate_train(cfg: TrainConfig) -> None:
     for name in ("temperature", "sinkhorn_eps", "max_grad_norm"):
         _check_number(f"estimator.{name}", getattr(e, name), positive, 0.0, open_low=True)
     _check_int("estimator.sinkhorn_iters", e.sinkhorn_iters, 1)
+    if e.learning_rate is not None:
+        allowed = "None or a number in (0, 1]"
+        _check_number("estimator.learning_rate", e.learning_rate, allowed, 0.0, 1.0, open_low=True)
     validate(cfg.env)
 
 
@@ -318,6 +326,7 @@ def rsl_rl_config(cfg: TrainConfig, run_name: str = "") -> dict:
         }
     algorithm = {"class_name": "gimwarp.ppo:GIMPPO", **dataclasses.asdict(cfg.ppo)}
     algorithm["estimator_max_grad_norm"] = e.max_grad_norm
+    algorithm["estimator_learning_rate"] = e.learning_rate
     return {
         "num_steps_per_env": cfg.num_steps_per_env,
         "save_interval": cfg.save_interval,

@@ -22,6 +22,7 @@ def _train(
     fused_reference: bool = True,
     device: str = "cpu",
     cuda_graph: bool = False,
+    schedule: str = "adaptive",
     **ppo_kwargs,
 ):
     """(per-iteration loss dicts, learning rates, final parameters, algorithm) of a few PPO
@@ -46,7 +47,7 @@ def _train(
         num_learning_epochs=2,
         num_mini_batches=2,
         learning_rate=1e-3,
-        schedule="adaptive",
+        schedule=schedule,
         desired_kl=0.01,
         device_lr=device_lr,
         cuda_graph=cuda_graph,
@@ -151,6 +152,37 @@ def test_estimator_after_ppo_leaves_ppo_the_rollouts_estimator(monkeypatch, devi
     assert torch.equal(_policy_and_critic(trained), _policy_and_critic(frozen))
     pairs = zip(trained.estimator.parameters(), frozen.estimator.parameters(), strict=True)
     assert all(not torch.equal(a, b) for a, b in pairs)  # and the estimator did train
+
+
+@pytest.mark.parametrize("device_lr", [True, False])
+def test_an_estimator_rate_equal_to_ppos_fixed_one_is_the_recipe(device_lr):
+    """estimator.learning_rate set to PPO's rate, with PPO's schedule fixed: the same update as
+    the recipe's tied rate, to the bit."""
+    tied = _train("gimloco", device_lr=device_lr, schedule="fixed")
+    own = _train("gimloco", device_lr=device_lr, schedule="fixed", estimator_learning_rate=1e-3)
+    assert tied[1] == own[1] == [1e-3] * 4
+    assert torch.equal(tied[2], own[2])
+
+
+@pytest.mark.parametrize("device_lr", [True, False])
+def test_the_estimator_keeps_its_own_rate_while_ppos_adapts(device_lr):
+    _, lrs, params, ppo = _train("gimloco", device_lr=device_lr, estimator_learning_rate=1e-4)
+    _, _, ref_params, _ = _train("gimloco", device_lr=device_lr)
+    assert any(lr != 1e-3 for lr in lrs)  # PPO's schedule moved
+    assert [float(g["lr"]) for g in ppo.estimator_optimizer.param_groups] == [1e-4]
+    assert not torch.equal(params, ref_params)
+    # and a resume keeps it (the checkpoint's param group carries a rate the loader replaces)
+    saved = ppo.save()
+    _, _, _, other = _train("gimloco", device_lr=device_lr, iterations=0, estimator_learning_rate=1e-4)
+    other.load(saved, None, strict=True)
+    assert [float(g["lr"]) for g in other.estimator_optimizer.param_groups] == [1e-4]
+    assert other.learning_rate == ppo.learning_rate
+
+
+def test_both_loops_agree_with_the_estimators_own_rate():
+    ref = _train("gimloco", device_lr=False, estimator_learning_rate=1e-4)
+    got = _train("gimloco", device_lr=True, estimator_learning_rate=1e-4)
+    assert got[1] == ref[1] and torch.equal(got[2], ref[2])
 
 
 def test_kl_update_measures_the_whole_update():
