@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import re
 import subprocess
 import tempfile
 import types
@@ -113,6 +114,18 @@ def _admits_none(tp) -> bool:
     return tp is type(None) or (union and type(None) in typing.get_args(tp))
 
 
+_EXPONENT_FLOAT = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)[eE][+-]?\d+")
+
+
+def _yaml_value(text: str):
+    """The YAML value of an override; "1e-5" (no dot) is a float, as anyone writing a learning rate
+    means it, where PyYAML's YAML 1.1 rules read a string."""
+    value = yaml.safe_load(text)
+    if isinstance(value, str) and _EXPONENT_FLOAT.fullmatch(value.strip()):
+        return float(value)
+    return value
+
+
 def apply_overrides(cfg, items, flag: str = "--overrides"):
     """cfg with KEY=VALUE changes: dotted field paths, YAML values ("false", "96", "[1, 2]", "null").
 
@@ -134,7 +147,7 @@ def apply_overrides(cfg, items, flag: str = "--overrides"):
                 raise ValueError(f"{flag} {item!r}: no field {part!r} in {where}; allowed {allowed}")
             if i < len(parts) - 1:
                 node = node[part]
-        old, new = node[parts[-1]], yaml.safe_load(text)
+        old, new = node[parts[-1]], _yaml_value(text)
         if isinstance(old, dict):
             raise ValueError(f"{flag} {item!r}: {key} is a config section; set one of its fields")
         ok = (

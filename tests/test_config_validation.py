@@ -192,6 +192,14 @@ def test_null_overrides_an_optional_field_only():
             apply_overrides(TrainConfig(), [item])
 
 
+def test_overrides_read_exponent_floats():
+    """PyYAML reads "1e-5" (no dot) as a string; an override means the number."""
+    cfg = apply_overrides(TrainConfig(), ["ppo.learning_rate=5e-4", "estimator.learning_rate=1E-6"])
+    assert cfg.ppo.learning_rate == 5e-4 and cfg.estimator.learning_rate == 1e-6
+    assert apply_overrides(TrainConfig(), ["ppo.learning_rate=.5e-3"]).ppo.learning_rate == 5e-4
+    assert apply_overrides(TrainConfig(), ["log_project=1e5x"]).log_project == "1e5x"  # not a number
+
+
 def test_overrides_are_validated():
     with pytest.raises(ValueError, match=r"TrainConfig\.ppo\.gamma = 2"):
         apply_overrides(TrainConfig(), ["ppo.gamma=2"])
