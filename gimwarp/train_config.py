@@ -120,9 +120,13 @@ class EstimatorConfig:
     """Gradient-norm clip of the estimator's own Adam step."""
     learning_rate: float | None = None
     """None (the recipe): the estimator's Adam steps at PPO's learning rate, adaptive schedule and
-    all. A number: that rate, fixed. Its steps move the velocity estimate, a policy input, and with
-    it the actions (session 19: a KL of 0.009 over two updates at 1e-5, NOTES.md); a slower
-    estimator leaves more of the schedule's KL to the policy's own steps."""
+    all (times learning_rate_scale). A number: that rate, fixed. Its steps move the velocity
+    estimate, a policy input, and with it the actions (session 19: a KL of 0.009 over two updates
+    at 1e-5, NOTES.md); a slower estimator leaves more of the schedule's KL to the policy's own
+    steps."""
+    learning_rate_scale: float = 1.0
+    """Where learning_rate is None: the estimator's rate as this fraction of PPO's, which it follows
+    through the schedule (1: the recipe)."""
 
 
 @dataclass
@@ -271,6 +275,8 @@ def validate_train(cfg: TrainConfig) -> None:
     if e.learning_rate is not None:
         allowed = "None or a number in (0, 1]"
         _check_number("estimator.learning_rate", e.learning_rate, allowed, 0.0, 1.0, open_low=True)
+    scale = e.learning_rate_scale
+    _check_number("estimator.learning_rate_scale", scale, "a number in (0, 1]", 0.0, 1.0, open_low=True)
     validate(cfg.env)
 
 
@@ -327,6 +333,7 @@ def rsl_rl_config(cfg: TrainConfig, run_name: str = "") -> dict:
     algorithm = {"class_name": "gimwarp.ppo:GIMPPO", **dataclasses.asdict(cfg.ppo)}
     algorithm["estimator_max_grad_norm"] = e.max_grad_norm
     algorithm["estimator_learning_rate"] = e.learning_rate
+    algorithm["estimator_learning_rate_scale"] = e.learning_rate_scale
     return {
         "num_steps_per_env": cfg.num_steps_per_env,
         "save_interval": cfg.save_interval,

@@ -110,6 +110,8 @@ def test_edge_values_are_accepted(changes):
         ("estimator.max_grad_norm", 0.0, "> 0"),
         ("estimator.learning_rate", 0.0, r"None or a number in \(0, 1\]"),
         ("estimator.learning_rate", float("nan"), r"None or a number in \(0, 1\]"),
+        ("estimator.learning_rate_scale", 0.0, r"a number in \(0, 1\]"),
+        ("estimator.learning_rate_scale", 2.0, r"a number in \(0, 1\]"),
         ("num_steps_per_env", 0, ">= 1"),
         ("max_iterations", -1, ">= 0"),
         ("save_interval", 0, ">= 1"),

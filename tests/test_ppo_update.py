@@ -179,6 +179,36 @@ def test_the_estimator_keeps_its_own_rate_while_ppos_adapts(device_lr):
     assert other.learning_rate == ppo.learning_rate
 
 
+@pytest.mark.parametrize("device_lr", [True, False])
+def test_a_scaled_estimator_rate_follows_ppos_schedule(device_lr, monkeypatch):
+    """estimator.learning_rate_scale: every estimator step at that fraction of PPO's rate as the
+    schedule has it at that moment."""
+    seen = []
+    original = GIMPPO._update_estimator
+
+    def record(self, obs):
+        out = original(self, obs)
+        seen.append(
+            (
+                float(self.estimator_optimizer.param_groups[0]["lr"]),
+                float(self._lr if self.device_lr else self.learning_rate),
+            )
+        )
+        return out
+
+    monkeypatch.setattr(GIMPPO, "_update_estimator", record)
+    _train("gimloco", device_lr=device_lr, estimator_learning_rate_scale=0.1)
+    assert len(seen) == 4 * 2 * 2 and len({ppo for _, ppo in seen}) > 1  # the schedule moved
+    for est, ppo in seen:
+        assert est == pytest.approx(0.1 * ppo, rel=1e-12)
+
+
+def test_both_loops_agree_with_a_scaled_estimator_rate():
+    ref = _train("gimloco", device_lr=False, estimator_learning_rate_scale=0.1)
+    got = _train("gimloco", device_lr=True, estimator_learning_rate_scale=0.1)
+    assert got[1] == ref[1] and torch.equal(got[2], ref[2])
+
+
 def test_both_loops_agree_with_the_estimators_own_rate():
     ref = _train("gimloco", device_lr=False, estimator_learning_rate=1e-4)
     got = _train("gimloco", device_lr=True, estimator_learning_rate=1e-4)
