@@ -46,3 +46,23 @@ def test_graph_replay_on_new_observations_each_step(device, tf32):
     for ref, got in zip(eager_losses, losses, strict=True):
         assert got["kl_mean"] == pytest.approx(ref["kl_mean"], rel=1e-3, abs=1e-7)
     torch.testing.assert_close(params, eager_params, rtol=1e-4, atol=1e-5)
+
+
+def test_graph_replay_with_a_scaled_estimator_rate(device):
+    """estimator.learning_rate_scale: the estimator's rate tensor is refreshed from PPO's inside the
+    captured step; the replay must follow the eager update as with the recipe's shared rate."""
+    runs = [
+        _train(
+            "gimloco",
+            device_lr=True,
+            iterations=6,
+            device=device,
+            cuda_graph=graph,
+            estimator_learning_rate_scale=0.1,
+        )
+        for graph in (False, True)
+    ]
+    (_, eager_lrs, eager_params, _), (_, lrs, params, ppo) = runs
+    assert ppo.cuda_graph and ppo._graph is not None
+    assert lrs == eager_lrs
+    torch.testing.assert_close(params, eager_params, rtol=1e-4, atol=1e-5)
