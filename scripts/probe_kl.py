@@ -1,5 +1,5 @@
 """The learning-rate schedule's inputs on the GPU: the defaults, eager float32, the estimator's steps
-after PPO's, and the estimator at a tenth of PPO's rate.
+after PPO's, and the estimator at a hundredth of PPO's rate.
 
 Session 19's grid run (H200, graph replay + TF32) held PPO's adaptive learning rate at its 1e-5
 floor for 81-87 % of iterations 200-1000, the CPU runs of 512 envs for 1-12 %: a KL that the
@@ -28,7 +28,7 @@ SETTINGS = {
     "graph_tf32": "ppo.cuda_graph=true tf32_matmul=true",
     "eager_fp32": "ppo.cuda_graph=false tf32_matmul=false",
     "estimator_after": "ppo.estimator_after_ppo=true tf32_matmul=true",
-    "estimator_tenth": "estimator.learning_rate_scale=0.1",
+    "estimator_hundredth": "estimator.learning_rate_scale=0.01",
 }
 COLUMNS = "iterations | lr (geometric mean) | at the 1e-5 floor | kl_mean | kl_rollout max | kl_update | NLTS"
 
@@ -38,7 +38,7 @@ class Args:
     iterations: int = 40
     """Learning iterations per setting."""
     settings: tuple[str, ...] = tuple(SETTINGS)
-    """Which of graph_tf32 (the defaults), eager_fp32, estimator_after, estimator_tenth to run."""
+    """Which of graph_tf32 (the defaults), eager_fp32, estimator_after, estimator_hundredth to run."""
     num_envs: int = 4096
     """Envs per run."""
     terrain: str = "grid"
