@@ -287,7 +287,8 @@ class GIMPPO(PPO):
         PPO's, as many, over a new shuffle), and no host read until the end."""
         if not self._sums:
             zero = torch.zeros((), device=self.device)
-            names = ("value", "surrogate", "entropy", "kl_mean")
+            names = ("value", "surrogate", "entropy")
+            names += ("kl_mean",) if self.desired_kl is not None and self.schedule == "adaptive" else ()
             names += ESTIMATOR_LOGS if self.estimator is not None else ()
             self._sums = {k: zero.clone() for k in names}
         for v in self._sums.values():

@@ -161,6 +161,7 @@ def test_an_estimator_rate_equal_to_ppos_fixed_one_is_the_recipe(device_lr):
     tied = _train("gimloco", device_lr=device_lr, schedule="fixed")
     own = _train("gimloco", device_lr=device_lr, schedule="fixed", estimator_learning_rate=1e-3)
     assert tied[1] == own[1] == [1e-3] * 4
+    assert "kl_mean" not in tied[0][0]  # no schedule, no schedule KL (rather than a logged 0)
     assert torch.equal(tied[2], own[2])
 
 
