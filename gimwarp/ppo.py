@@ -86,7 +86,9 @@ def _copy_batch(dst, src) -> bool:
     return True
 
 
-def graph_blockers(device, multi_gpu: bool, device_lr: bool, normalised: bool) -> tuple[bool, list[str]]:
+def graph_blockers(
+    device, multi_gpu: bool, device_lr: bool, normalised: bool, estimator_after_ppo: bool = False
+) -> tuple[bool, list[str]]:
     """Whether the graph replay applies to this machine (one CUDA GPU) and the run's config choices
     that rule it out. Where it does not apply it is off without a word (the training config's
     default is on, and a CPU run is normal); a config choice that rules it out is worth naming."""
@@ -94,6 +96,7 @@ def graph_blockers(device, multi_gpu: bool, device_lr: bool, normalised: bool) -
     blockers = {
         "it needs the sync-free update (device_lr)": not device_lr,
         "observation normalisation's std is a new tensor after each update": normalised,
+        "the estimator's steps after PPO's (estimator_after_ppo) are not captured": estimator_after_ppo,
     }
     return applies, [why for why, blocks in blockers.items() if blocks]
 
@@ -163,9 +166,9 @@ class GIMPPO(PPO):
             self.optimizer = opt_class(params, lr=lr, **fused)
         modules = [*self.actor.modules(), *self.critic.modules()]
         normalised = any(type(m).__name__ == "EmpiricalNormalization" for m in modules)
-        applies, reasons = graph_blockers(self.device, self.is_multi_gpu, self.device_lr, normalised)
-        if self.estimator_after_ppo:
-            reasons.append("the estimator's steps after PPO's (estimator_after_ppo) are not captured")
+        applies, reasons = graph_blockers(
+            self.device, self.is_multi_gpu, self.device_lr, normalised, self.estimator_after_ppo
+        )
         if cuda_graph and applies and reasons:
             warnings.warn(f"ppo.cuda_graph is off for this run: {'; '.join(reasons)}", stacklevel=2)
         self.cuda_graph = cuda_graph and applies and not reasons
@@ -251,16 +254,12 @@ class GIMPPO(PPO):
             nonlocal count
             for batch in parent_generator(num_mini_batches, num_epochs):
                 if not self.estimator_after_ppo:
-                    for key, value in self._update_estimator(batch.observations).items():
-                        sums[key] += value
+                    self._estimator_step(batch.observations, sums)
                     count += 1
                 yield batch
             # after PPO's last minibatch, before the parent clears the storage
             if self.estimator_after_ppo:
-                for batch in parent_generator(num_mini_batches, num_epochs):
-                    for key, value in self._update_estimator(batch.observations).items():
-                        sums[key] += value
-                    count += 1
+                count += self._estimator_pass(parent_generator, sums)
 
         # The parent's update loop stays untouched: its minibatches pass through the estimator step.
         self.storage.mini_batch_generator = with_estimator_step
@@ -301,9 +300,7 @@ class GIMPPO(PPO):
                 self._minibatch_step(batch, self._sums)
             count += 1
         if self.estimator_after_ppo:
-            for batch in self.storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs):
-                for key, value in self._update_estimator(batch.observations).items():
-                    self._sums[key] += value
+            self._estimator_pass(self.storage.mini_batch_generator, self._sums)
         kl_update = self._rollout_kl()  # what this update changed, the estimator's steps included
         obs = self.storage.observations.flatten(0, 1)
         self.actor.update_normalization(obs)
@@ -344,8 +341,7 @@ class GIMPPO(PPO):
         """The estimator step, then PPO's, on one minibatch; the losses are added to `sums` in
         place. No host reads, and no writes to `batch` (a captured graph's inputs)."""
         if self.estimator is not None and not self.estimator_after_ppo:
-            for key, value in self._update_estimator(batch.observations).items():
-                sums[key] += value
+            self._estimator_step(batch.observations, sums)
         advantages = batch.advantages
         if self.normalize_advantage_per_mini_batch and advantages.numel() > 1:
             with torch.no_grad():
@@ -397,6 +393,20 @@ class GIMPPO(PPO):
         sums["value"] += value_loss.detach()
         sums["surrogate"] += surrogate_loss.detach()
         sums["entropy"] += entropy_mean.detach()
+
+    def _estimator_step(self, obs: TensorDict, sums: dict) -> None:
+        """One estimator step, its logged losses added to `sums` (tensors in place, or floats)."""
+        for key, value in self._update_estimator(obs).items():
+            sums[key] += value
+
+    def _estimator_pass(self, generator, sums: dict) -> int:
+        """estimator_after_ppo: as many estimator steps as PPO took, over a new shuffle of the
+        rollout; returns their count."""
+        count = 0
+        for batch in generator(self.num_mini_batches, self.num_learning_epochs):
+            self._estimator_step(batch.observations, sums)
+            count += 1
+        return count
 
     def _update_estimator(self, obs: TensorDict) -> dict[str, torch.Tensor]:
         for group in self.estimator_optimizer.param_groups:

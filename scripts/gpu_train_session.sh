@@ -32,8 +32,8 @@ if [ "$checks" = 1 ]; then
       "$out/checks/gpu_tests.txt" 2>/dev/null; then
     touch "$marker"
   fi
-  # the learning-rate schedule's inputs, graph replay and TF32 each on and off (session 19's run
-  # held the rate at its floor; scripts/probe_kl.py says why this is asked)
+  # the learning-rate schedule's inputs: the defaults, eager float32 and two estimator settings
+  # (session 19's run held the rate at its floor; scripts/probe_kl.py says why this is asked)
   TAIL=24 check kl 280 python scripts/probe_kl.py --iterations 40 --out-dir logs/kl
   TAIL=8 check bench 200 python -m gimwarp.bench --device cuda --num-envs 4096 8192 16384 --steps 100 \
     --no-startup --json-out "$out/checks/bench.json"
