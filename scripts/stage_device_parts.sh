@@ -1,0 +1,58 @@
+#!/usr/bin/env bash
+# The shared stage.sh splits the GPU machine's packages in two halves of 46 MB; with results/ in
+# the tracked tree (30 MB and growing) a half no longer fits the 64 MiB a device call carries. This
+# re-splits the same archive (stage.sh must have run) in N parts (default 3, 31 MB each):
+#     bash scripts/stage_device_parts.sh [N]    # writes .devstage/p0 .. p(N-2) and .devstage/b
+# Then, on the device, back to back (a machine stays warm only ~30 s after a call):
+#     calls 1 .. N-1: carry [".devstage/pK"]  command: bash .devstage/pK/recv.sh
+#     call N:         carry [".devstage/b"]   command: source .devstage/b/activate.sh && <your command>
+# (the tree's size plus one part must stay under 64 MiB: `git ls-files -z | xargs -0 du -cb | tail -1`).
+set -euo pipefail
+n=${1:-3}
+[[ $n =~ ^[0-9]+$ && $n -ge 2 && $n -le 9 ]] || { echo "N must be 2..9, got '$n'" >&2; exit 2; }
+root=$(git rev-parse --show-toplevel)
+cd "$root"
+key=$(sha256sum scripts/requirements-device.txt | cut -c1-16)
+archive=${XDG_CACHE_HOME:-$HOME/.cache}/gimwarp-devstage/$key/site.tar.xz
+[[ -s $archive ]] || { echo "no $archive: run GIMWARP_DEVICE_REQS=scripts/requirements-device.txt bash ../shared/device/stage.sh first" >&2; exit 1; }
+rm -rf .devstage && mkdir -p .devstage/b
+split -n "$n" -d "$archive" .devstage/part
+last=$(printf 'part%02d' $((n - 1)))
+for ((k = 0; k < n - 1; k++)); do
+  mkdir -p .devstage/p$k && mv .devstage/part$(printf '%02d' $k) .devstage/p$k/
+  cat > .devstage/p$k/recv.sh <<'RECV'
+#!/usr/bin/env bash
+# Device side: keep this part outside the working tree until the last call brings the last one.
+set -e
+here=$(cd "$(dirname "$0")" && pwd)
+mkdir -p "$HOME/devstage" && cp "$here"/part?? "$HOME/devstage/" && ls -la "$HOME/devstage"
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
+RECV
+  chmod +x .devstage/p$k/recv.sh
+done
+mv .devstage/$last .devstage/b/
+sha256sum "$archive" | cut -d' ' -f1 > .devstage/b/sha256
+{ echo "_n=$n _last=$last"; cat <<'ACT'
+# Device side: `source .devstage/b/activate.sh` unpacks the packages once per machine into
+# $HOME/site and puts them (and the project's root) on PYTHONPATH. Safe to source again.
+_b=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
+if [[ ! -f $HOME/site/.ok || "$(cat $HOME/site/.ok)" != "$(cat "$_b/sha256")" ]]; then
+  _parts=()
+  for ((_k = 0; _k < _n - 1; _k++)); do
+    _p=$HOME/devstage/$(printf 'part%02d' $_k)
+    if [[ ! -f $_p ]]; then
+      echo "activate: $_p is not on this machine (it was given back?): make the recv calls again" >&2; return 1
+    fi
+    _parts+=("$_p")
+  done
+  cat "${_parts[@]}" "$_b/$_last" > $HOME/devstage/site.tar.xz
+  if [[ "$(sha256sum $HOME/devstage/site.tar.xz | cut -d' ' -f1)" != "$(cat "$_b/sha256")" ]]; then
+    echo "activate: parts do not match (staged from another build?): stage again and repeat the recv calls" >&2; return 1
+  fi
+  rm -rf $HOME/site && mkdir -p $HOME/site && xz -T0 -dc $HOME/devstage/site.tar.xz | tar -x -C $HOME/site \
+    && cat "$_b/sha256" > $HOME/site/.ok && echo "activate: unpacked into $HOME/site"
+fi
+export PYTHONPATH=$HOME/site:$PWD${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
+ACT
+} > .devstage/b/activate.sh
+du -sh .devstage/*
