@@ -30,10 +30,13 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import gzip
 import io
 import json
 import math
 import os
+import shutil
+import tempfile
 import warnings
 from dataclasses import dataclass
 
@@ -105,8 +108,17 @@ def read_scalars(run_dir: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     iteration was logged twice the later value wins."""
     from tensorboard.backend.event_processing.event_accumulator import SCALARS, EventAccumulator
 
-    acc = EventAccumulator(run_dir, size_guidance={SCALARS: 0})
-    acc.Reload()
+    gz = [n for n in os.listdir(run_dir) if n.startswith("events.out.tfevents") and n.endswith(".gz")]
+    with tempfile.TemporaryDirectory() as plain:
+        if gz:  # results/ keeps its logs gzipped (4x smaller); TensorBoard reads plain files only
+            for n in os.listdir(run_dir):
+                if n.startswith("events.out.tfevents") and not n.endswith(".gz"):
+                    shutil.copy(os.path.join(run_dir, n), plain)
+            for n in gz:
+                with gzip.open(os.path.join(run_dir, n), "rb") as src, open(os.path.join(plain, n[:-3]), "wb") as dst:
+                    shutil.copyfileobj(src, dst)
+        acc = EventAccumulator(plain if gz else run_dir, size_guidance={SCALARS: 0})
+        acc.Reload()
     out = {}
     for tag in acc.Tags()[SCALARS]:
         last: dict[int, float] = {}

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Keep what one train_chunk.sh chunk brought back from the GPU machine:
 #   bash scripts/collect_chunk.sh CHUNK_OUT_DIR RUN_NAME
-# TensorBoard events (added to the earlier chunks' files), config.yaml, run_info.json (one per
+# TensorBoard events (added to the earlier chunks' files, gzipped), config.yaml, run_info.json (one per
 # chunk: card, commit, command), train.log (gzipped), the exported policy and its rendering (PLAY=1) go to results/training/RUN_NAME
 # (committed; `python -m gimwarp.tables --runs results/training` reads them); the checkpoint (no env
 # state, ~10 MB) replaces the run's previous one in results/training/RUN_NAME/checkpoint/, git-ignored
@@ -18,6 +18,9 @@ fi
 dst=results/training/$name ckpt=results/training/$name/checkpoint
 mkdir -p "$dst" "$ckpt"
 tar -C "$dst" -xzf "$src/events.tgz"
+# gzipped in results/ (4x smaller: the tree travels to every device call, 64 MiB in all); gimwarp.tables
+# reads them so; `gunzip -k` one for TensorBoard. A newer chunk's copy of a file replaces the old.
+for f in "$dst"/events.out.tfevents.*; do [[ $f == *.gz ]] || gzip -f "$f"; done
 cp "$src/config.yaml" "$dst/"
 it=$(ls "$src"/model_*.pt | sed -E 's/.*model_([0-9]+)\.pt/\1/' | sort -n | tail -n 1)
 cp "$src/run_info.json" "$dst/run_info_to_$it.json"

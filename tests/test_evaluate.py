@@ -465,6 +465,35 @@ def test_tables_up_to_an_iteration(synthetic_runs):
         tables.main(dataclasses.replace(args, up_to_iteration=-1))
 
 
+def test_tables_read_gzipped_event_files_like_plain_ones(tmp_path):
+    """results/ keeps a run's event files gzipped (scripts/collect_chunk.sh); a folder holding one
+    plain part and one gzipped part reads as both parts' iterations, the same values."""
+    import gzip
+    import shutil
+
+    from torch.utils.tensorboard import SummaryWriter
+
+    from gimwarp import tables
+
+    plain, mixed = tmp_path / "plain", tmp_path / "mixed"
+    for part, its in ((1, range(0, 3)), (2, range(3, 5))):  # two processes: a run and its resume
+        writer = SummaryWriter(log_dir=str(plain), filename_suffix=f".part{part}")
+        for it in its:
+            writer.add_scalar("Metrics/NLTS", 0.1 * it, it)
+        writer.close()
+    mixed.mkdir()
+    first, second = sorted(plain.iterdir())
+    shutil.copy(first, mixed)
+    with open(second, "rb") as src, gzip.open(mixed / (second.name + ".gz"), "wb") as dst:
+        shutil.copyfileobj(src, dst)
+    assert tables.discover_runs([str(mixed)]) == [str(mixed)]
+    steps, values = tables.read_scalars(str(mixed))["Metrics/NLTS"]
+    assert steps.tolist() == [0, 1, 2, 3, 4] and values.tolist() == pytest.approx([0, 0.1, 0.2, 0.3, 0.4])
+    ref_steps, ref_values = tables.read_scalars(str(plain))["Metrics/NLTS"]
+    assert steps.tolist() == ref_steps.tolist() and values.tolist() == ref_values.tolist()
+    assert sorted(p.name for p in mixed.iterdir()) == [first.name, second.name + ".gz"]  # left as it was
+
+
 def test_tables_drop_nonfinite_logged_values(tmp_path):
     from torch.utils.tensorboard import SummaryWriter
 
