@@ -115,8 +115,9 @@ def read_scalars(run_dir: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
                 if n.startswith("events.out.tfevents") and not n.endswith(".gz"):
                     shutil.copy(os.path.join(run_dir, n), plain)
             for n in gz:
-                with gzip.open(os.path.join(run_dir, n), "rb") as src, open(os.path.join(plain, n[:-3]), "wb") as dst:
-                    shutil.copyfileobj(src, dst)
+                with gzip.open(os.path.join(run_dir, n), "rb") as src:
+                    with open(os.path.join(plain, n[:-3]), "wb") as dst:
+                        shutil.copyfileobj(src, dst)
         acc = EventAccumulator(plain if gz else run_dir, size_guidance={SCALARS: 0})
         acc.Reload()
     out = {}
