@@ -12,6 +12,7 @@ process each, and prints per block of iterations the learning rate, the schedule
 update moved (Loss/kl_update) and NLTS.
 
     python scripts/probe_kl.py --iterations 40 --out-dir logs/kl
+    python scripts/probe_kl.py --no-train --out-dir logs/kl    # the table of runs already there
 """
 
 import dataclasses
@@ -30,7 +31,10 @@ SETTINGS = {
     "estimator_after": "ppo.estimator_after_ppo=true tf32_matmul=true",
     "estimator_hundredth": "estimator.learning_rate_scale=0.01",
 }
-COLUMNS = "iterations | lr (geometric mean) | at the 1e-5 floor | kl_mean | kl_rollout max | kl_update | NLTS"
+COLUMNS = (
+    "iterations | lr (geometric mean) | at the 1e-5 floor | kl_mean (median) | kl_rollout max | kl_update"
+    " | NLTS | NATS | terrain level | estimator velocity loss"
+)
 
 
 @dataclasses.dataclass
@@ -51,6 +55,14 @@ class Args:
     """Device of the runs."""
     resume: str | None = None
     """A checkpoint every setting resumes from (train.py --resume); None: fresh runs."""
+    train: bool = True
+    """False: train nothing, print the table of the settings' runs already in out_dir."""
+
+
+def _at_steps(logged: tuple[np.ndarray, np.ndarray], steps: np.ndarray) -> np.ndarray:
+    """A tag's values at the given iterations: read_scalars keeps finite values only, NaN elsewhere."""
+    at = dict(zip(*(a.tolist() for a in logged), strict=True))
+    return np.array([at.get(int(t), np.nan) for t in steps])
 
 
 def main(args: Args) -> None:
@@ -64,23 +76,25 @@ def main(args: Args) -> None:
         cmd += ["--save-interval", str(10 * args.iterations), "--no-checkpoint-env-state"]
         cmd += ["--resume", args.resume] if args.resume else []
         cmd += ["--overrides", *SETTINGS[name].split()]
-        print("==", " ".join(cmd), flush=True)
-        done = subprocess.run(cmd, capture_output=True, text=True)
-        if done.returncode != 0:
-            print(done.stdout[-2000:], done.stderr[-2000:], sep="\n")
-            continue
+        if args.train:
+            print("==", " ".join(cmd), flush=True)
+            done = subprocess.run(cmd, capture_output=True, text=True)
+            if done.returncode != 0:
+                print(done.stdout[-2000:], done.stderr[-2000:], sep="\n")
+                continue
         s = read_scalars(os.path.join(args.out_dir, "gimloco", name))
         steps, lr = s["Loss/learning_rate"]
         kl, kl_rollout, kl_update = (s[f"Loss/{k}"][1] for k in ("kl_mean", "kl_rollout", "kl_update"))
-        nlts_at = dict(zip(*(a.tolist() for a in s["Metrics/NLTS"]), strict=True))  # finite ones only
-        nlts = np.array([nlts_at.get(int(t), np.nan) for t in steps])
+        tags = ("Metrics/NLTS", "Metrics/NATS", "Curriculum/terrain_level", "Loss/estimator_velocity")
+        nlts, nats, level, vel = (_at_steps(s[tag], steps) for tag in tags)
         print(f"{name}: {COLUMNS}")
         for a in range(0, len(steps), args.block):
             b = slice(a, a + args.block)
             print(
                 f"  {steps[a]:4d}-{steps[b][-1]:4d} | {np.exp(np.log(lr[b]).mean()):.2e} | "
-                f"{(lr[b] <= 1.01e-5).mean():4.0%} | {kl[b].mean():.2e} | {kl_rollout[b].max():.2e} | "
-                f"{kl_update[b].mean():.2e} | {np.nanmean(nlts[b]):.3f}"
+                f"{(lr[b] <= 1.01e-5).mean():4.0%} | {kl[b].mean():.2e} ({np.median(kl[b]):.2e}) | "
+                f"{kl_rollout[b].max():.2e} | {kl_update[b].mean():.2e} | {np.nanmean(nlts[b]):.3f} | "
+                f"{np.nanmean(nats[b]):.3f} | {np.nanmean(level[b]):.3f} | {np.nanmean(vel[b]):.3f}"
             )
 
 
