@@ -147,13 +147,13 @@ class GIMPPO(PPO):
         # sync-free loop gives fused Adam a tensor of its own for the last two (as it reads PPO's);
         # a scaled one is refreshed from PPO's before each estimator step, on the device.
         self._estimator_scale = float(estimator_learning_rate_scale)
-        self._estimator_fixed = estimator_learning_rate is not None
+        self._estimator_fixed = None if estimator_learning_rate is None else float(estimator_learning_rate)
         self._estimator_lr = None
-        if self._estimator_fixed or self._estimator_scale != 1.0:
-            first = float(estimator_learning_rate) if self._estimator_fixed else self._scaled_rate()
-            self._estimator_lr = first
-            if self.device_lr:
-                self._estimator_lr = torch.tensor(first, dtype=lr_dtype, device=self.device)
+        if self.device_lr and (self._estimator_fixed is not None or self._estimator_scale != 1.0):
+            first = self._estimator_fixed
+            if first is None:
+                first = self.learning_rate * self._estimator_scale
+            self._estimator_lr = torch.tensor(first, dtype=lr_dtype, device=self.device)
         if self.estimator is not None:
             # PPO's optimiser gets the policy's parameters only: the estimator has its own Adam.
             params = itertools.chain(self._raw_actor.policy_parameters(), self._raw_critic.parameters())
@@ -180,20 +180,17 @@ class GIMPPO(PPO):
         if self.cuda_graph:
             self._capturable()
 
-    def _scaled_rate(self) -> float:
-        return self.learning_rate * self._estimator_scale
-
     def _estimator_rate(self):
         """The estimator's learning rate for its next step: its fixed one, PPO's times the scale,
         or PPO's itself (the tensor the sync-free loop adapts in place, or rsl-rl's float)."""
-        if self._estimator_lr is None:
+        if self._estimator_fixed is not None:
+            return self._estimator_lr if self.device_lr else self._estimator_fixed
+        if self._estimator_scale == 1.0:
             return self._lr if self.device_lr else self.learning_rate
-        if not self._estimator_fixed:
-            if self.device_lr:
-                self._estimator_lr.copy_(self._lr * self._estimator_scale)  # no host read
-            else:
-                self._estimator_lr = self._scaled_rate()
-        return self._estimator_lr
+        if self.device_lr:
+            self._estimator_lr.copy_(self._lr * self._estimator_scale)  # no host read
+            return self._estimator_lr
+        return self.learning_rate * self._estimator_scale
 
     def _optimizers(self) -> list[torch.optim.Optimizer]:
         return [self.optimizer] + ([self.estimator_optimizer] if self.estimator is not None else [])
