@@ -25,13 +25,14 @@ import warp as wp
 
 from gimwarp.cli import invalid, resolve_device
 from gimwarp.config import replace, validate
-from gimwarp.config_io import apply_overrides, atomic_write_text, from_dict, git_commit, save_yaml, to_dict
+from gimwarp.config_io import apply_overrides, atomic_write_text, git_commit, save_yaml, to_dict
 from gimwarp.train_config import (
     VARIANTS,
     TrainConfig,
     apply_variant,
     check_logger_can_run,
     rsl_rl_config,
+    saved_train_config,
     set_tf32,
 )
 
@@ -223,7 +224,7 @@ def setup(args: TrainArgs):
     resumed_iter = None
     if args.resume:
         saved = load_checkpoint(args.resume, ("config", "iter"), flag="--resume")
-        cfg, resumed_iter = from_dict(TrainConfig, saved["config"]), saved["iter"]
+        cfg, resumed_iter = saved_train_config(saved["config"]), saved["iter"]
         del saved
         _check_counts(args)
         check_resume_flags(args, cfg)

@@ -27,9 +27,9 @@ from tensordict import TensorDict
 from assets import go2
 from gimwarp.cli import invalid
 from gimwarp.config import mjcf_facts
-from gimwarp.config_io import atomic_write_text, from_dict, to_dict
+from gimwarp.config_io import atomic_write_text, to_dict
 from gimwarp.runner import load_checkpoint
-from gimwarp.train_config import TrainConfig, rsl_rl_config
+from gimwarp.train_config import TrainConfig, rsl_rl_config, saved_train_config
 from kernels.gim import gim_matrices, window_weights
 from kernels.observations import NUM_ACTOR_OBS, NUM_CRITIC_OBS, NUM_ESTIMATOR_TARGET
 
@@ -57,7 +57,7 @@ def build_actor(cfg: TrainConfig):
 def load_actor(checkpoint: str):
     """(actor with trained weights, TrainConfig, rsl-rl config) from a checkpoint."""
     loaded = load_checkpoint(checkpoint, ("config", "actor_state_dict"))
-    cfg = from_dict(TrainConfig, loaded["config"])
+    cfg = saved_train_config(loaded["config"])
     actor, rcfg = build_actor(cfg)
     actor.load_state_dict(loaded["actor_state_dict"])
     actor.eval()
@@ -105,7 +105,7 @@ def load_policy(path: str):
         info = json.load(f)
     if "train_config" not in info:
         raise ValueError(f"{info_path}: no train_config (exported before it was recorded); re-export")
-    cfg = from_dict(TrainConfig, info["train_config"])
+    cfg = saved_train_config(info["train_config"])
     return OnnxPolicy(path, info), cfg
 
 

@@ -119,14 +119,17 @@ class EstimatorConfig:
     max_grad_norm: float = 10.0
     """Gradient-norm clip of the estimator's own Adam step."""
     learning_rate: float | None = None
-    """None (the recipe): the estimator's Adam steps at PPO's learning rate, adaptive schedule and
-    all (times learning_rate_scale). A number: that rate, fixed. Its steps move the velocity
-    estimate, a policy input, and with it the actions (session 19: a KL of 0.009 over two updates
-    at 1e-5, NOTES.md); a slower estimator leaves more of the schedule's KL to the policy's own
-    steps."""
-    learning_rate_scale: float = 1.0
+    """None: the estimator's Adam steps at PPO's learning rate, adaptive schedule and all, times
+    learning_rate_scale. A number: that rate, fixed. Its steps move the velocity estimate, a policy
+    input, and with it the actions (session 19: a KL of 0.009 over two updates at 1e-5, NOTES.md);
+    a slower estimator leaves more of the schedule's KL to the policy's own steps."""
+    learning_rate_scale: float = 0.01
     """Where learning_rate is None: the estimator's rate as this fraction of PPO's, which it follows
-    through the schedule (1: the recipe)."""
+    through the schedule. 1 is RECIPE.md's (HIMloco's) tied rate. 0.01 departs from it on evidence:
+    at 1 the estimator's steps alone filled the schedule's KL target and held PPO's rate at its
+    1e-5 floor for most of session 19's grid run (level 4.70 at iteration 3974); at 0.01 the same
+    run, seed and iterations reached level 5.42, and 5 first at iteration 1729 (8.5 training
+    minutes on an H100; NOTES.md, session 21). Pass 1 to train, or resume, with the recipe's."""
 
 
 @dataclass
@@ -166,6 +169,24 @@ class TrainConfig:
     def validate(self) -> None:
         """`validate_train(self)`; config_io.apply_overrides calls it on its result."""
         validate_train(self)
+
+
+FIELD_VALUE_BEFORE_IT_EXISTED = {("estimator", "learning_rate_scale"): 1.0}
+"""(group, field) -> the behaviour of runs saved before the field was added, where that is not the
+field's default now (the estimator's rate was PPO's until a scale existed)."""
+
+
+def saved_train_config(data: dict) -> TrainConfig:
+    """The TrainConfig of a saved run (a checkpoint's or gim.json's to_dict output). A field added
+    after the run was saved takes the value the run trained with, not today's default, so a resume
+    continues the run it was."""
+    from gimwarp.config_io import from_dict
+
+    data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
+    for (group, name), value in FIELD_VALUE_BEFORE_IT_EXISTED.items():
+        if isinstance(data.get(group), dict) and name not in data[group]:
+            data[group][name] = value
+    return from_dict(TrainConfig, data)
 
 
 def set_tf32(enabled: bool) -> None:

@@ -5,7 +5,7 @@
 #   bash scripts/gpu_ab_session.sh OUT_DIR VARIANT TERRAIN RESUME CALL_SECONDS SUFFIX_A OVERRIDES_A SUFFIX_B OVERRIDES_B
 # RESUME: "" (fresh runs) or "last" (each arm's newest checkpoint on this warm machine's logs/).
 # OVERRIDES_X: train.py's --overrides values for that arm ("" for none), e.g.
-#   bash scripts/gpu_ab_session.sh $OUT gimloco grid "" 585 _r3 "" _r3slow "estimator.learning_rate_scale=0.01"
+#   bash scripts/gpu_ab_session.sh $OUT gimloco grid "" 585 _r3tied "estimator.learning_rate_scale=1" _r3 ""
 # A fresh machine first runs gpu_tests/test_ppo_cuda.py (ONLY=gpu_tests); each arm is then
 # scripts/gpu_train_session.sh with CHECKS=0, which turns graph replay + TF32 off unless that test
 # passed. OUT_DIR ends with checks.tgz (if the tests ran) and, per arm, OUT_DIR/SUFFIX/checks.tgz

@@ -1,5 +1,5 @@
-"""The learning-rate schedule's inputs on the GPU: the defaults, eager float32, the estimator's steps
-after PPO's, and the estimator at a hundredth of PPO's rate.
+"""The learning-rate schedule's inputs on the GPU: the recipe's tied estimator rate (graph replay, then
+eager float32, then the estimator's steps after PPO's), and the estimator at a hundredth of PPO's rate.
 
 Session 19's grid run (H200, graph replay + TF32) held PPO's adaptive learning rate at its 1e-5
 floor for 81-87 % of iterations 200-1000, the CPU runs of 512 envs for 1-12 %: a KL that the
@@ -25,10 +25,12 @@ import tyro
 
 from gimwarp.tables import read_scalars
 
+# The first three keep the estimator at PPO's rate (the recipe's, the default until session 21), as
+# when their runs in results/probes/ were made; the last is the default since.
 SETTINGS = {
-    "graph_tf32": "ppo.cuda_graph=true tf32_matmul=true",
-    "eager_fp32": "ppo.cuda_graph=false tf32_matmul=false",
-    "estimator_after": "ppo.estimator_after_ppo=true tf32_matmul=true",
+    "graph_tf32": "ppo.cuda_graph=true tf32_matmul=true estimator.learning_rate_scale=1",
+    "eager_fp32": "ppo.cuda_graph=false tf32_matmul=false estimator.learning_rate_scale=1",
+    "estimator_after": "ppo.estimator_after_ppo=true tf32_matmul=true estimator.learning_rate_scale=1",
     "estimator_hundredth": "estimator.learning_rate_scale=0.01",
 }
 COLUMNS = (
@@ -42,7 +44,8 @@ class Args:
     iterations: int = 40
     """Learning iterations per setting."""
     settings: tuple[str, ...] = tuple(SETTINGS)
-    """Which of graph_tf32 (the defaults), eager_fp32, estimator_after, estimator_hundredth to run."""
+    """Which of graph_tf32 (the recipe's defaults), eager_fp32, estimator_after, estimator_hundredth
+    to run."""
     num_envs: int = 4096
     """Envs per run."""
     terrain: str = "grid"

@@ -249,3 +249,21 @@ def test_the_small_cpu_run_gives_every_terrain_type_a_column():
         columns = column_types(cfg.env.terrain.grid)
     assert sorted(columns) == sorted(t for t, share in published.proportions.items() if share > 0)
     assert (cfg.env.num_envs, cfg.max_iterations, cfg.env.terrain.grid.rows) == (32, 6, 4)
+
+
+def test_a_run_saved_before_the_estimator_scale_existed_resumes_at_the_tied_rate():
+    """The estimator's rate was PPO's (scale 1) until the scale was added; the default is 0.01 now.
+    A config saved without the field resumes as it trained, one saved with it keeps its value, and
+    the saved dict is not modified."""
+    from gimwarp.config_io import to_dict
+    from gimwarp.train_config import TrainConfig, saved_train_config
+
+    assert TrainConfig().estimator.learning_rate_scale == 0.01
+    old = to_dict(TrainConfig())
+    del old["estimator"]["learning_rate_scale"]
+    assert saved_train_config(old).estimator.learning_rate_scale == 1.0
+    assert "learning_rate_scale" not in old["estimator"]
+    kept = to_dict(TrainConfig())
+    kept["estimator"]["learning_rate_scale"] = 0.1
+    assert saved_train_config(kept).estimator.learning_rate_scale == 0.1
+    assert saved_train_config(to_dict(TrainConfig())) == TrainConfig()
