@@ -78,6 +78,11 @@ class TrainArgs:
     max_minutes: float | None = None
     """Stop after the first iteration that ends past this many minutes of training (start-up not
     counted), save and export as at the end of a run; None: run all iterations."""
+    max_total_minutes: float | None = None
+    """The run's training budget in minutes, counted across resumes (collection + learning, rsl-rl's
+    "Time elapsed"): stop after the first iteration that reaches it, save and export as at the end
+    of a run; a resume that has reached it trains nothing. Give every chunk of a long run the same
+    value. None: no budget."""
     distributed: bool = False
     """Multi-process training under torchrun: rank r simulates --num-envs envs on cuda:r (or the
     CPU with --device cpu, over gloo), with env seed + 1000 r on the same terrain grid; gradients are
@@ -215,6 +220,8 @@ def setup(args: TrainArgs):
 
     if args.max_minutes is not None and not args.max_minutes > 0:
         raise _fail("max_minutes", args.max_minutes, "> 0 (or None: no limit)")
+    if args.max_total_minutes is not None and not args.max_total_minutes > 0:
+        raise _fail("max_total_minutes", args.max_total_minutes, "> 0 (or None: no budget)")
     rank, local_rank, world = distributed_rank() if args.distributed else (0, 0, 1)
     if args.distributed and world < 2:
         raise _fail("distributed", True, "a torchrun launch with WORLD_SIZE >= 2")
@@ -277,6 +284,7 @@ def setup(args: TrainArgs):
         to_dict(cfg),
         save_env_state=args.checkpoint_env_state,
         time_limit_s=None if args.max_minutes is None else 60 * args.max_minutes,
+        total_time_limit_s=None if args.max_total_minutes is None else 60 * args.max_total_minutes,
     )
     if args.resume:
         runner.load(args.resume)
@@ -314,6 +322,8 @@ def main(args: TrainArgs) -> str:
             raise KeyboardInterrupt(f"signal {runner.stop_signal}")
         if rank > 0:
             return ""
+        if runner.budget_spent_at_start:
+            return args.resume  # nothing trained: the resumed checkpoint is the run's last
         final = runner.checkpoint_path()
         if args.export and os.path.isfile(final):
             from gimwarp.export import export_checkpoint

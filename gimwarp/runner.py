@@ -118,6 +118,7 @@ class GIMRunner(OnPolicyRunner):
         resolved_config: dict,
         save_env_state: bool = True,
         time_limit_s: float | None = None,
+        total_time_limit_s: float | None = None,
     ):
         super().__init__(env, train_cfg, log_dir=log_dir, device=device)
         self.resolved_config = resolved_config
@@ -127,6 +128,13 @@ class GIMRunner(OnPolicyRunner):
         self.time_limit_s = time_limit_s
         """Stop after the first iteration that ends this many seconds after `learn` began (then
         save and return as at the end of a run): a chunk of a long run fits a bounded job."""
+        self.total_time_limit_s = total_time_limit_s
+        """Stop after the first iteration at which the run's training time reaches this many seconds,
+        counted across resumes (rsl-rl's tot_time, collection + learning, which checkpoints carry);
+        a resume that has reached it trains nothing. Every chunk of a long run given the same
+        budget ends the run there, however the chunks fall."""
+        self.budget_spent_at_start = False
+        """`learn` found total_time_limit_s reached already and trained nothing."""
         self._learn_start = 0.0
         self._learn_iterations = (0, 0)
         """(first iteration, iteration count) of the `learn` under way."""
@@ -165,6 +173,14 @@ class GIMRunner(OnPolicyRunner):
         print(f"\nsignal {signum}: stopping after this iteration (again: at once, unsaved)", file=sys.stderr)
 
     def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+        (spent,) = self._rank0_decides(self._budget_spent())
+        if spent:
+            self.budget_spent_at_start = True
+            print(
+                f"Training budget of {self.total_time_limit_s / 60:g} min already reached after iteration "
+                f"{self.current_learning_iteration - 1}: nothing to train"
+            )
+            return
         self._learn_start = time.monotonic()
         self._learn_iterations = (self.current_learning_iteration, num_learning_iterations)
         try:
@@ -200,16 +216,26 @@ class GIMRunner(OnPolicyRunner):
             self.logger.abort_logging_writer()
         print(f"{stop} after iteration {self.current_learning_iteration}")
 
+    def _budget_spent(self) -> bool:
+        """The run's training time has reached total_time_limit_s (rank 0's logger holds it)."""
+        return self.total_time_limit_s is not None and self.logger.tot_time >= self.total_time_limit_s
+
+    def _rank0_decides(self, *flags: bool) -> list[bool]:
+        """Rank 0's values of `flags` on every rank, so that all ranks stop at the same iteration."""
+        t = torch.tensor([float(f) for f in flags])
+        if self.is_distributed:
+            t = t.to(self.device)
+            torch.distributed.broadcast(t, src=0)
+        return [bool(v) for v in t.tolist()]
+
     def _after_iteration(self, it: int) -> None:
         self._completed_here = True
         elapsed = time.monotonic() - self._learn_start
         timed_out = self.time_limit_s is not None and elapsed >= self.time_limit_s
-        stop = torch.tensor([float(timed_out), float(self.stop_signal is not None)])
-        if self.is_distributed:  # rank 0 decides, so that every rank stops at the same iteration
-            stop = stop.to(self.device)
-            torch.distributed.broadcast(stop, src=0)
-        timed_out, signalled = stop.tolist()
-        if signalled or timed_out:
+        timed_out, signalled, spent = self._rank0_decides(
+            timed_out, self.stop_signal is not None, self._budget_spent()
+        )
+        if signalled or timed_out or spent:
             # rsl-rl's learn closes the writer as aborted on the way out; `learn` here saves
             # first and then closes it.
             self.logger.defer_abort = True
@@ -217,6 +243,8 @@ class GIMRunner(OnPolicyRunner):
             raise _StopAfterIteration(f"Stopped by signal {self.stop_signal}")
         if timed_out:
             raise _StopAfterIteration(f"Time limit of {self.time_limit_s / 60:g} min reached")
+        if spent:
+            raise _StopAfterIteration(f"Training budget of {self.total_time_limit_s / 60:g} min reached")
         if self.time_limit_s is not None and self.logger.writer is not None:
             first, count = self._learn_iterations
             eta = time_limit_eta(elapsed, it + 1 - first, self.time_limit_s, it, first + count - 1)
@@ -225,6 +253,16 @@ class GIMRunner(OnPolicyRunner):
                 print(
                     f"{'ETA (time limit):':>40} {datetime.timedelta(seconds=int(seconds))}, "
                     f"after iteration ~{last} of the {self.time_limit_s / 60:g} min limit"
+                )
+        if self.total_time_limit_s is not None and self.logger.writer is not None:
+            first, count = self._learn_iterations
+            spent, timed = self.logger.tot_time, self.logger.timed_iterations
+            eta = time_limit_eta(spent, timed, self.total_time_limit_s, it, first + count - 1)
+            if eta is not None:
+                seconds, last = eta
+                print(
+                    f"{'ETA (training budget):':>40} {datetime.timedelta(seconds=int(seconds))}, "
+                    f"after iteration ~{last} of the {self.total_time_limit_s / 60:g} min budget"
                 )
 
     def save(self, path: str, infos: dict | None = None) -> None:

@@ -9,7 +9,8 @@
 # only if that test passed (OUT_DIR/checks/graph.txt says which). CHECKS=0 goes straight to training
 # with the graph on if logs/graph_ok exists from an earlier call (the warm machine's disk).
 # ONLY=NAME,NAME runs those checks alone (gpu_tests, kl, bench, bench_learning, render, bench_guard).
-# Training: scripts/train_chunk.sh into OUT_DIR/train (RUN_SUFFIX as exported by the caller).
+# Training: scripts/train_chunk.sh into OUT_DIR/train (RUN_SUFFIX, and TOTAL_MINUTES for a run's
+# budget across calls, as exported by the caller).
 set -u
 out=$1 variant=$2 terrain=$3 resume=${4:-} budget=${5:-585} checks=${6:-1}
 start=$(date +%s)

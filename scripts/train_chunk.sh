@@ -17,6 +17,9 @@ variant=$1 terrain=$2 iters=$3 minutes=$4 out=$5 resume=${6:-} seed=${7:-1}
 mkdir -p "$out"
 args=(--variant "$variant" --terrain "$terrain" --max-iterations "$iters" --max-minutes "$minutes" --seed "$seed" --device cuda
       --no-checkpoint-env-state --save-interval 25 --log-dir logs --run-name "${variant}_${terrain}_s${seed}${RUN_SUFFIX:-}")
+# TOTAL_MINUTES: the run's training budget across chunks (train.py --max-total-minutes): give
+# every chunk the same value and the run ends at it, however the chunks fall.
+[ -n "${TOTAL_MINUTES:-}" ] && args+=(--max-total-minutes "$TOTAL_MINUTES")
 # shellcheck disable=SC2206
 [ -n "${TRAIN_ARGS:-}" ] && args+=(${TRAIN_ARGS})
 run="logs/$variant/${variant}_${terrain}_s${seed}${RUN_SUFFIX:-}"

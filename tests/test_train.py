@@ -165,6 +165,7 @@ def test_atomic_writes_leave_usual_permissions_and_no_temporary_file(tmp_path):
         ({"device": "tpu"}, "--device"),
         ({"resume": "/no/such/model.pt"}, "--resume"),
         ({"max_minutes": 0.0}, "--max-minutes"),
+        ({"max_total_minutes": -1.0}, "--max-total-minutes"),
         ({"overrides": ("env.sim.njmax",)}, "--overrides"),
         ({"overrides": ("env.sim.nosuch=1",)}, "--overrides"),
         ({"overrides": ("env.sim.njmax=lots",)}, "--overrides"),
@@ -324,7 +325,8 @@ def test_train_chunk_fails_with_train_py(tmp_path, fails):
 
 def test_train_chunk_resumes_from_the_newest_checkpoint(tmp_path):
     """scripts/train_chunk.sh RESUME_CHECKPOINT "last": train.py gets --resume with the newest
-    model_*.pt of the run's folder (the warm GPU machine's logs/), not the highest number."""
+    model_*.pt of the run's folder (the warm GPU machine's logs/), not the highest number; and
+    TOTAL_MINUTES as --max-total-minutes."""
     import os
     import subprocess
     from pathlib import Path
@@ -339,7 +341,12 @@ def test_train_chunk_resumes_from_the_newest_checkpoint(tmp_path):
     for i, name in enumerate(("model_100.pt", "model_75.pt", "config.yaml", "run_info.json")):
         (run / name).touch()
         os.utime(run / name, (1_000_000 + i, 1_000_000 + i))  # model_75.pt written last
-    env = {**os.environ, "PATH": f"{stub.parent}{os.pathsep}{os.environ['PATH']}", "RUN_SUFFIX": "_r2"}
+    env = {
+        **os.environ,
+        "PATH": f"{stub.parent}{os.pathsep}{os.environ['PATH']}",
+        "RUN_SUFFIX": "_r2",
+        "TOTAL_MINUTES": "20",
+    }
     done = subprocess.run(
         ["bash", str(script), "gimloco", "grid", "3", "1", "out", "last"],
         cwd=tmp_path,
@@ -352,6 +359,7 @@ def test_train_chunk_resumes_from_the_newest_checkpoint(tmp_path):
     args = (tmp_path / "args.txt").read_text().split()
     assert args[args.index("--resume") + 1] == "logs/gimloco/gimloco_grid_s1_r2/model_75.pt"
     assert args[args.index("--run-name") + 1] == "gimloco_grid_s1_r2"
+    assert args[args.index("--max-total-minutes") + 1] == "20"  # the run's budget across chunks
 
 
 def _stored_targets(tmp_path, name: str, steps: int, *overrides: str):

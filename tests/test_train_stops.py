@@ -30,6 +30,45 @@ def test_time_limit_stops_after_the_iteration_that_passes_it(tmp_path):
     assert torch.load(resumed, weights_only=False)["iter"] == 2
 
 
+def _a_minute_per_iteration(monkeypatch):
+    """rsl-rl's running training time (tot_time, which checkpoints carry) counts each iteration as
+    exactly one minute, whatever the CPU took."""
+    from rsl_rl.utils.logger import Logger
+
+    log = Logger.log
+
+    def timed_log(self, *args, **kwargs):
+        log(self, *args, **kwargs)
+        if self.writer is not None:
+            self.tot_time = 60.0 * self.timed_iterations
+
+    monkeypatch.setattr(Logger, "log", timed_log)
+
+
+def test_a_training_budget_ends_a_chunked_run_at_it(tmp_path, monkeypatch, capsys):
+    """--max-total-minutes counts the run's training time across resumes: the first chunk stops
+    after the iteration that reaches 2.5 minutes (iteration 2, the third minute); a resume given the
+    same budget trains nothing and names the checkpoint it resumed; one given 4.5 goes on from the
+    checkpoint's 3 minutes and stops after iteration 4."""
+    _a_minute_per_iteration(monkeypatch)
+    first = train.main(_args(tmp_path / "a", max_iterations=50, max_total_minutes=2.5))
+    ckpt = torch.load(first, weights_only=False)
+    assert ckpt["iter"] == 2 and ckpt["logger_totals"]["tot_time"] == 180.0
+    out = capsys.readouterr().out
+    assert "Training budget of 2.5 min reached after iteration 2" in out
+    # after iteration 0: 1.5 minutes left at a minute each, so 2 more, ending with iteration 2
+    assert "ETA (training budget): 0:02:00, after iteration ~2 of the 2.5 min budget" in out
+
+    again = train.main(_args(tmp_path / "b", max_iterations=50, max_total_minutes=2.5, resume=first))
+    assert again == first
+    assert "already reached after iteration 2: nothing to train" in capsys.readouterr().out
+    assert not any(p.name.startswith("model_") for p in (tmp_path / "b").rglob("*"))
+
+    more = train.main(_args(tmp_path / "c", max_iterations=50, max_total_minutes=4.5, resume=first))
+    ckpt = torch.load(more, weights_only=False)
+    assert ckpt["iter"] == 4 and ckpt["logger_totals"]["tot_time"] == 300.0
+
+
 class _ClosingWriter(LogWriter):
     """An uploading writer like rsl-rl's W&B one, which takes nothing once closed; a bare LogWriter
     (no flush: rsl-rl's own writers are SummaryWriters as well, `_FlushingWriter`)."""
