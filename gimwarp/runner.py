@@ -256,8 +256,8 @@ class GIMRunner(OnPolicyRunner):
                 )
         if self.total_time_limit_s is not None and self.logger.writer is not None:
             first, count = self._learn_iterations
-            spent, timed = self.logger.tot_time, self.logger.timed_iterations
-            eta = time_limit_eta(spent, timed, self.total_time_limit_s, it, first + count - 1)
+            used, timed = self.logger.tot_time, self.logger.timed_iterations
+            eta = time_limit_eta(used, timed, self.total_time_limit_s, it, first + count - 1)
             if eta is not None:
                 seconds, last = eta
                 print(
