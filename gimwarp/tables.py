@@ -4,7 +4,10 @@
         [--out-dir results/tables] [--last-fraction 0.1]
 
 A path may also be a folder of runs (e.g. logs/): every folder below it holding TensorBoard event
-files is a run. Each run's variant and seed come from its config.yaml (train.py writes it).
+files is a run. Each run's variant and seed come from its config.yaml (train.py writes it). Runs of
+one variant whose configs differ in more than the seed and run length are kept apart, as a group
+each, named by the settings that differ ("gimloco [estimator.learning_rate_scale=0.01]"): an A/B
+of two settings is then two columns, not two "seeds" of one.
 
 Scalars (tags as rsl-rl's logger writes the env's extras["log"] keys, which contain a "/"):
 NLTS "Metrics/NLTS", NATS "Metrics/NATS", mean terrain level "Curriculum/terrain_level" (MRTL),
@@ -81,6 +84,64 @@ class Run:
     """env.num_envs from config.yaml."""
     scalars: dict[str, tuple[np.ndarray, np.ndarray]]
     """Tag -> (iterations, values), sorted by iteration, one value per iteration."""
+    settings: dict = dataclasses.field(default_factory=dict)
+    """config.yaml flattened to dotted keys ({} without one)."""
+
+
+NOT_A_SETTING = ("env.seed", "max_iterations", "save_interval", "logger", "log_project")
+"""Config keys in which runs of one setting may differ (the seed, the run's length, logging)."""
+MAX_LABEL_KEYS = 3
+"""Differing settings named in a group's label; more are counted."""
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _fill_older(settings: dict) -> dict:
+    """The settings of a config saved before some fields existed, completed as its run trained: a
+    field added since takes today's default, or the value train_config's
+    FIELD_VALUE_BEFORE_IT_EXISTED gives where the default changed. So two runs differ by what they
+    ran with, not by when they were saved. ({} stays {}: a run without config.yaml.)"""
+    from gimwarp.config_io import to_dict
+    from gimwarp.train_config import FIELD_VALUE_BEFORE_IT_EXISTED, TrainConfig
+
+    if not settings:
+        return {}
+    out = {**_flatten(to_dict(TrainConfig())), **settings}
+    for (group, name), value in FIELD_VALUE_BEFORE_IT_EXISTED.items():
+        if f"{group}.{name}" not in settings:
+            out[f"{group}.{name}"] = value
+    return out
+
+
+def group_by_settings(runs: list[Run]) -> list[Run]:
+    """The runs with `variant` renamed where runs of one variant differ in a setting (a config key
+    other than NOT_A_SETTING): "variant [key=value, ...]" with the keys that differ within the
+    variant, the same name for runs of the same setting (seeds of one group)."""
+    out = []
+    for v in dict.fromkeys(r.variant for r in runs):
+        mine = [r for r in runs if r.variant == v]
+        filled = [_fill_older(r.settings) for r in mine]
+        keys = sorted({k for f in filled for k in f} - set(NOT_A_SETTING))
+        differing = [
+            k for k in keys if len({json.dumps(f.get(k, "<absent>"), default=str) for f in filled}) > 1
+        ]
+        for r, f in zip(mine, filled, strict=True):
+            if not differing:
+                out.append(r)
+                continue
+            named = [f"{k}={f.get(k, '<absent>')}" for k in differing[:MAX_LABEL_KEYS]]
+            if len(differing) > MAX_LABEL_KEYS:
+                named.append(f"+{len(differing) - MAX_LABEL_KEYS} more")
+            out.append(dataclasses.replace(r, variant=f"{v} [{', '.join(named)}]"))
+    return out
 
 
 def _has_events(folder: str) -> bool:
@@ -133,13 +194,15 @@ def read_scalars(run_dir: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 def load_run(run_dir: str) -> Run:
     cfg_path = os.path.join(run_dir, "config.yaml")
     variant, seed, num_envs = os.path.basename(os.path.dirname(os.path.abspath(run_dir))), None, None
+    cfg = {}
     if os.path.isfile(cfg_path):
         with open(cfg_path) as f:
             cfg = yaml.safe_load(f) or {}
         variant = cfg.get("variant", variant)
         env = cfg.get("env", {}) or {}
         seed, num_envs = env.get("seed"), env.get("num_envs")
-    return Run(os.path.normpath(run_dir), variant, seed, num_envs, _finite(read_scalars(run_dir)))
+    scalars = _finite(read_scalars(run_dir))
+    return Run(os.path.normpath(run_dir), variant, seed, num_envs, scalars, _flatten(cfg))
 
 
 def _finite(scalars: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -391,7 +454,7 @@ def main(args: TablesArgs) -> dict:
         raise ValueError(f"--last-fraction {args.last_fraction!r} is invalid: allowed (0, 1]")
     if args.up_to_iteration is not None and args.up_to_iteration < 0:
         raise ValueError(f"--up-to-iteration {args.up_to_iteration!r} is invalid: allowed None or >= 0")
-    runs = [load_run(p) for p in discover_runs(list(args.runs))]
+    runs = group_by_settings([load_run(p) for p in discover_runs(list(args.runs))])
     if args.up_to_iteration is not None:
         runs = [up_to(r, args.up_to_iteration) for r in runs]
     summary = summarise(runs, args.last_fraction)
