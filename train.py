@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import signal
 import sys
@@ -215,13 +216,16 @@ def run_folder(args: TrainArgs, cfg: TrainConfig) -> str:
 
 
 def setup(args: TrainArgs):
-    """Validate, build the env and the runner (and load --resume): (runner, TrainConfig, rank)."""
+    """Validate, build the env and the runner (and load --resume): (runner, TrainConfig, rank);
+    runner None when the resumed run's --max-total-minutes is spent already (nothing built)."""
     from gimwarp.runner import distributed_rank, load_checkpoint
 
-    if args.max_minutes is not None and not args.max_minutes > 0:
-        raise _fail("max_minutes", args.max_minutes, "> 0 (or None: no limit)")
-    if args.max_total_minutes is not None and not args.max_total_minutes > 0:
-        raise _fail("max_total_minutes", args.max_total_minutes, "> 0 (or None: no budget)")
+    if args.max_minutes is not None and not (math.isfinite(args.max_minutes) and args.max_minutes > 0):
+        raise _fail("max_minutes", args.max_minutes, "a finite number > 0 (or None: no limit)")
+    if args.max_total_minutes is not None and not (
+        math.isfinite(args.max_total_minutes) and args.max_total_minutes > 0
+    ):
+        raise _fail("max_total_minutes", args.max_total_minutes, "a finite number > 0 (or None: no budget)")
     rank, local_rank, world = distributed_rank() if args.distributed else (0, 0, 1)
     if args.distributed and world < 2:
         raise _fail("distributed", True, "a torchrun launch with WORLD_SIZE >= 2")
@@ -231,6 +235,21 @@ def setup(args: TrainArgs):
     resumed_iter = None
     if args.resume:
         saved = load_checkpoint(args.resume, ("config", "iter"), flag="--resume")
+        if args.max_total_minutes is not None and "logger_totals" not in saved:
+            raise _fail(
+                "max_total_minutes",
+                args.max_total_minutes,
+                "None for this --resume: its checkpoint holds no training-time total (saved before "
+                "checkpoints carried one; --max-minutes limits this part alone)",
+            )
+        spent = saved["logger_totals"]["tot_time"] / 60 if "logger_totals" in saved else 0.0
+        if args.max_total_minutes is not None and spent >= args.max_total_minutes:
+            # Before the env is built or the run folder written: nothing here would train.
+            print(
+                f"Training budget of {args.max_total_minutes:g} min already reached ({spent:.2f} min after "
+                f"iteration {saved['iter']}): nothing to train"
+            )
+            return None, saved_train_config(saved["config"]), rank
         cfg, resumed_iter = saved_train_config(saved["config"]), saved["iter"]
         del saved
         _check_counts(args)
@@ -298,6 +317,13 @@ def main(args: TrainArgs) -> str:
     way, save its checkpoint and raise KeyboardInterrupt (no export); a second one stops at once,
     unsaved (the last periodic checkpoint stays)."""
     runner, cfg, rank = setup(args)
+    if runner is None:  # the resumed run's --max-total-minutes is spent already
+        if rank == 0 and args.export:
+            from gimwarp.export import export_checkpoint
+
+            for p in export_checkpoint(args.resume):  # in case the chunk that reached it did not
+                print(f"exported {p}")
+        return args.resume if rank == 0 else ""
     stops = (signal.SIGINT, signal.SIGTERM)
     previous = {s: signal.signal(s, lambda signum, frame: runner.request_stop(signum)) for s in stops}
     try:

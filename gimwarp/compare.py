@@ -13,6 +13,7 @@ row's iteration shows "-" there.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -47,14 +48,16 @@ def training_minutes(run: Run, iteration: int) -> float:
 def window_value(run: Run, tag: str, iteration: int, window: int) -> float:
     """Mean of `tag` over the last `window` logged iterations <= `iteration` (geometric mean for the
     learning rate); NaN when the run has no such tag or stops before `iteration`."""
+    # the run's own last iteration decides "stopped before", not the tag's (a tag may miss its last
+    # iterations: values dropped as non-finite, or not logged every iteration)
+    last = max((int(s[-1]) for s, _ in run.scalars.values() if len(s)), default=-1)
+    if last < iteration:
+        return float("nan")
     if tag == "minutes":
-        last = max((int(s[-1]) for s, _ in run.scalars.values() if len(s)), default=-1)
-        return training_minutes(run, iteration) if last >= iteration else float("nan")
+        return training_minutes(run, iteration)
     if tag not in run.scalars:
         return float("nan")
     steps, values = run.scalars[tag]
-    if len(steps) == 0 or steps[-1] < iteration:
-        return float("nan")
     picked = values[steps <= iteration][-window:]
     if len(picked) == 0:
         return float("nan")
@@ -77,7 +80,9 @@ def _fmt(x: float) -> str:
 
 
 def format_markdown(runs: list[Run], iterations: list[int], table: dict[str, list[list[float]]]) -> str:
-    names = [r.path.rstrip("/").split("/")[-1] for r in runs]
+    names = [os.path.basename(os.path.normpath(r.path)) for r in runs]
+    if len(set(names)) < len(names):  # same folder names under different parents
+        names = [os.path.join(*os.path.normpath(r.path).split(os.sep)[-2:]) for r in runs]
     lines = []
     for tag, title in METRICS.items():
         lines.append(f"{title}:\n")

@@ -34,6 +34,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import gzip
+import hashlib
 import io
 import json
 import math
@@ -139,7 +140,11 @@ def group_by_settings(runs: list[Run]) -> list[Run]:
                 continue
             named = [f"{k}={f.get(k, '<absent>')}" for k in differing[:MAX_LABEL_KEYS]]
             if len(differing) > MAX_LABEL_KEYS:
-                named.append(f"+{len(differing) - MAX_LABEL_KEYS} more")
+                # the unnamed keys' values as a short hash: two settings that agree on the named
+                # keys must not share a label (they would be averaged as seeds of one)
+                rest = json.dumps([f.get(k, "<absent>") for k in differing[MAX_LABEL_KEYS:]], default=str)
+                digest = hashlib.sha1(rest.encode()).hexdigest()[:6]
+                named.append(f"+{len(differing) - MAX_LABEL_KEYS} more #{digest}")
             out.append(dataclasses.replace(r, variant=f"{v} [{', '.join(named)}]"))
     return out
 

@@ -16,7 +16,7 @@ out=$1 variant=$2 terrain=$3 resume=${4:-} budget=${5:-585} checks=${6:-1}
 start=$(date +%s)
 mkdir -p "$out/checks"
 marker=logs/graph_ok   # git-ignored: kept on the warm machine between calls ($OUT is not)
-built=logs/env_built   # an env has been built on this machine: Warp's kernel cache holds its kernels
+built=logs/env_built   # the commit whose env was built on this machine (Warp's kernel cache holds its kernels)
 mkdir -p logs
 if [ "$checks" = 1 ]; then
   rm -f "$marker"
@@ -66,13 +66,15 @@ fi
 # train.py's start-up, export and copying: 110 s on a machine whose kernel cache may be empty (a
 # cold build took 71 s, session 21); 40 s once an env was built here (session 21's three calls each
 # ended about 90 s inside their budget with the 110 s reserve).
+# A later call with other code compiles anew: the short reserve only for the same commit.
 reserve=110
-[ -f "$built" ] && reserve=40
+[ -n "${GIMWARP_COMMIT:-}" ] && [ "$(cat "$built" 2>/dev/null)" = "$GIMWARP_COMMIT" ] && reserve=40
 left=$(( budget - ($(date +%s) - start) - reserve ))
 echo "== $left s left for training"
 if [ "$left" -ge 90 ]; then
   minutes=$(python3 -c "print(round($left / 60, 2))")
-  bash scripts/train_chunk.sh "$variant" "$terrain" 9000 "$minutes" "$out/train" "$resume" && touch "$built"
+  bash scripts/train_chunk.sh "$variant" "$terrain" 9000 "$minutes" "$out/train" "$resume" \
+    && echo "${GIMWARP_COMMIT:-}" > "$built"
 fi
 tar -C "$out" -czf "$out/checks.tgz" checks && rm -rf "$out/checks"  # the device tool returns <= 8 files
 ls -la "$out" "$out/train" 2>/dev/null || true

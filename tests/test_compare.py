@@ -43,6 +43,26 @@ def test_rows_are_window_means_at_each_iteration(tmp_path):
     assert all(math.isnan(v) for v in table["Metrics/NLTS"][0])
 
 
+def test_a_tag_missing_its_last_iterations_still_has_a_value_there(tmp_path, capsys):
+    """NLTS logged on iterations 0-5 only, the run going on to 9: the row at 8 is the window's mean
+    of what was logged, not "-"; two runs of one folder name are told apart by their parents."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    from gimwarp import compare
+
+    run = tmp_path / "x" / "same"
+    writer = SummaryWriter(log_dir=str(run))
+    for it in range(10):
+        writer.add_scalar("Curriculum/terrain_level", 1.0, it)
+        if it <= 5:
+            writer.add_scalar("Metrics/NLTS", 0.1 * it, it)
+    writer.close()
+    other = _write_run(tmp_path / "y", "same", 10, 0.1, 1e-4)
+    table = compare.main(compare.CompareArgs(runs=[str(run), other], iterations=[8], window=2))
+    assert table["Metrics/NLTS"][0][0] == pytest.approx(0.45)  # iterations 4 and 5
+    assert "| iteration | x/same | y/same |" in capsys.readouterr().out
+
+
 def test_the_window_is_shorter_at_the_start_and_the_text_has_every_run(tmp_path, capsys):
     from gimwarp import compare
 

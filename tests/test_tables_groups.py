@@ -90,4 +90,19 @@ def test_a_long_difference_is_counted_not_listed(tmp_path):
         ppo={"gamma": 0.9},
     )
     names = [r.variant for r in tables.group_by_settings([tables.load_run(p) for p in (a, e)])]
-    assert names[1] == "gimloco [estimator.temperature=1.0, num_steps_per_env=100, ppo.gamma=0.9, +1 more]"
+    assert names[1].startswith(
+        "gimloco [estimator.temperature=1.0, num_steps_per_env=100, ppo.gamma=0.9, +1 more #"
+    )
+    # two settings that agree on the three named keys and differ in a fourth keep apart
+    f = _run(
+        tmp_path,
+        "f",
+        1,
+        4.0,
+        num_steps_per_env=100,
+        tf32_matmul=True,
+        estimator={"temperature": 1.0},
+        ppo={"gamma": 0.9},
+    )
+    names = [r.variant for r in tables.group_by_settings([tables.load_run(p) for p in (a, e, f)])]
+    assert len(set(names)) == 3, names

@@ -166,6 +166,8 @@ def test_atomic_writes_leave_usual_permissions_and_no_temporary_file(tmp_path):
         ({"resume": "/no/such/model.pt"}, "--resume"),
         ({"max_minutes": 0.0}, "--max-minutes"),
         ({"max_total_minutes": -1.0}, "--max-total-minutes"),
+        ({"max_total_minutes": float("inf")}, "--max-total-minutes"),
+        ({"max_minutes": float("nan")}, "--max-minutes"),
         ({"overrides": ("env.sim.njmax",)}, "--overrides"),
         ({"overrides": ("env.sim.nosuch=1",)}, "--overrides"),
         ({"overrides": ("env.sim.njmax=lots",)}, "--overrides"),

@@ -59,14 +59,28 @@ def test_a_training_budget_ends_a_chunked_run_at_it(tmp_path, monkeypatch, capsy
     # after iteration 0: 1.5 minutes left at a minute each, so 2 more, ending with iteration 2
     assert "ETA (training budget): 0:02:00, after iteration ~2 of the 2.5 min budget" in out
 
-    again = train.main(_args(tmp_path / "b", max_iterations=50, max_total_minutes=2.5, resume=first))
+    # spent: nothing built or written for the new folder; the resumed checkpoint is exported, in
+    # case the chunk that reached the budget was stopped before its export
+    again = train.main(
+        _args(tmp_path / "b", max_iterations=50, max_total_minutes=2.5, resume=first, export=True)
+    )
     assert again == first
-    assert "already reached after iteration 2: nothing to train" in capsys.readouterr().out
-    assert not any(p.name.startswith("model_") for p in (tmp_path / "b").rglob("*"))
+    assert "already reached (3.00 min after iteration 2): nothing to train" in capsys.readouterr().out
+    assert not (tmp_path / "b").exists()
+    assert (tmp_path / "a" / "gimloco" / "run" / "policy.onnx").is_file()
 
     more = train.main(_args(tmp_path / "c", max_iterations=50, max_total_minutes=4.5, resume=first))
     ckpt = torch.load(more, weights_only=False)
     assert ckpt["iter"] == 4 and ckpt["logger_totals"]["tot_time"] == 300.0
+
+    # a checkpoint without the running total (saved before checkpoints carried one) cannot say
+    # what is spent: refused, by the flag's name, before any work
+    older = tmp_path / "older.pt"
+    saved = torch.load(first, weights_only=False)
+    del saved["logger_totals"]
+    torch.save(saved, older)
+    with pytest.raises(ValueError, match="--max-total-minutes"):
+        train.main(_args(tmp_path / "d", max_total_minutes=4.5, resume=str(older)))
 
 
 class _ClosingWriter(LogWriter):
