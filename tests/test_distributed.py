@@ -56,6 +56,19 @@ def test_two_ranks_train_resume_and_end_with_identical_parameters(tmp_path):
     assert "env_state" in saved
 
 
+def test_a_training_budget_stops_every_rank_after_the_same_iteration(tmp_path):
+    """--max-total-minutes under torchrun: rank 0 holds the run's training time and every rank stops
+    after its decision (a rank that went on would wait for the others' gradients until the timeout);
+    a resume past the budget returns on every rank before any of them builds an env."""
+    out, again = tmp_path / "budget", tmp_path / "again"
+    _torchrun(out, "", "1e-5")  # 0.6 ms: the first iteration is past it
+    run = out / "gimloco" / "dist"
+    assert sorted(p.name for p in run.glob("model_*.pt")) == ["model_0.pt"]
+    _same_parameters(out)
+    _torchrun(again, str(run / "model_0.pt"), "1e-5")
+    assert not (again / "gimloco").exists()
+
+
 def test_every_rank_walks_rank_0s_grid_with_its_own_draws():
     """Rank r draws from env seed + 1000 r (its own robots, commands, noise) on rank 0's terrain
     grid, which rank 0's curriculum levels (loaded by every rank on a resume) refer to."""
