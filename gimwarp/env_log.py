@@ -175,11 +175,17 @@ class EnvLogMixin:
             log["Capacity/peak_constraint_rows_per_world"] = peak[0].clone()
             log["Capacity/peak_contacts_per_env"] = peak[1] / self.num_envs
             log["Episode/finished"] = counts[0].clone()
+            curriculum_on = self.cfg.commands.curriculum and not self.cfg.eval_mode and scales[lin] != 0.0
+            if curriculum_on:
+                finished = counts[0] > 0
+                score = sums[lin] / float(scales[lin]) / self.max_episode_length / episodes
+                # the number the command curriculum compares with commands.curriculum_threshold (NaN
+                # when no episode ended: the curriculum then reads 0 and does not widen)
+                nan = torch.full_like(score, float("nan"))
+                log["Curriculum/command_score"] = torch.where(finished, score, nan)
             out = {k: v.clone() for k, v in log.items()}
-            if self.cfg.commands.curriculum and not self.cfg.eval_mode and scales[lin] != 0.0:
-                self._command_curriculum(
-                    sums[lin] / float(scales[lin]) / self.max_episode_length / episodes, counts[0] > 0
-                )
+            if curriculum_on:
+                self._command_curriculum(score, finished)
             self._clear_log_accumulators()
         return out
 

@@ -2,6 +2,7 @@
 rsl-rl's runner, and config validation."""
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -292,6 +293,25 @@ def test_tracking_scores_cover_every_step_even_when_no_episode_ends(device):
     log = extras["log"]
     assert log["Episode/finished"].item() == 0
     np.testing.assert_allclose(log["Metrics/NLTS"].item(), np.mean(scores), rtol=1e-4)
+
+
+def test_the_command_curriculum_score_is_logged_as_the_rule_reads_it(device):
+    """Curriculum/command_score: the finished episodes' linear tracking reward over its maximum for
+    the full episode, the number compared with commands.curriculum_threshold; NaN in an interval in
+    which no episode ended (the rule then reads 0)."""
+    from kernels import rewards
+
+    env = Go2Env(small_cfg(4), device=device)
+    assert math.isnan(env.episode_log()["Curriculum/command_score"].item())  # nothing finished yet
+    lin = rewards.REWARD_TERMS.index("tracking_lin_vel")
+    scale = float(env.reward_scales_np[lin])
+    sums = np.zeros(rewards.NUM_TERMS, np.float32)
+    sums[lin] = 0.7 * scale * env.max_episode_length * 3  # three episodes, 70 % of the full score
+    env.log_sums.assign(sums)
+    env.log_counts.assign(np.array([3, 0], np.int32))
+    log = env.episode_log()
+    assert log["Curriculum/command_score"].item() == pytest.approx(0.7, rel=1e-5)
+    assert env.mean_tracking.numpy()[0] == pytest.approx(0.7, rel=1e-5)  # what the rule compared
 
 
 def test_curriculum_state_restarts_every_env_at_its_saved_level(device):
