@@ -26,6 +26,7 @@ METRICS = {
     "Metrics/NLTS": "NLTS",
     "Metrics/NATS": "NATS",
     "Curriculum/max_command_x": "max velocity command (m/s)",
+    "Curriculum/command_score": "command curriculum score (widens above 0.8)",
     "Loss/learning_rate": "PPO learning rate (geometric mean)",
     "Loss/kl_update": "whole-update KL",
     "Loss/estimator_velocity": "estimator velocity loss",
