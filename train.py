@@ -242,15 +242,15 @@ def setup(args: TrainArgs):
                 "None for this --resume: its checkpoint holds no training-time total (saved before "
                 "checkpoints carried one; --max-minutes limits this part alone)",
             )
+        cfg, resumed_iter = saved_train_config(saved["config"]), saved["iter"]
         spent = saved["logger_totals"]["tot_time"] / 60 if "logger_totals" in saved else 0.0
         if args.max_total_minutes is not None and spent >= args.max_total_minutes:
             # Before the env is built or the run folder written: nothing here would train.
             print(
                 f"Training budget of {args.max_total_minutes:g} min already reached ({spent:.2f} min after "
-                f"iteration {saved['iter']}): nothing to train"
+                f"iteration {resumed_iter}): nothing to train"
             )
-            return None, saved_train_config(saved["config"]), rank
-        cfg, resumed_iter = saved_train_config(saved["config"]), saved["iter"]
+            return None, cfg, rank
         del saved
         _check_counts(args)
         check_resume_flags(args, cfg)
@@ -348,8 +348,6 @@ def main(args: TrainArgs) -> str:
             raise KeyboardInterrupt(f"signal {runner.stop_signal}")
         if rank > 0:
             return ""
-        if runner.budget_spent_at_start:
-            return args.resume  # nothing trained: the resumed checkpoint is the run's last
         final = runner.checkpoint_path()
         if args.export and os.path.isfile(final):
             from gimwarp.export import export_checkpoint

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gimwarp.tables import TIMES, Run, discover_runs, load_run
+from gimwarp.tables import Run, discover_runs, load_run, training_minutes
 
 METRICS = {
     "minutes": "training minutes (collection + learning, to this iteration)",
@@ -32,18 +32,6 @@ METRICS = {
     "Loss/estimator_velocity": "estimator velocity loss",
 }
 """Row block -> its title; keys other than "minutes" are TensorBoard tags."""
-
-
-def training_minutes(run: Run, iteration: int) -> float:
-    """Collection + learning seconds logged up to and including `iteration`, in minutes (NaN when a
-    run logged no times)."""
-    seconds = 0.0
-    for tag in TIMES.values():
-        if tag not in run.scalars:
-            return float("nan")
-        steps, values = run.scalars[tag]
-        seconds += float(values[steps <= iteration].sum())
-    return seconds / 60.0
 
 
 def window_value(run: Run, tag: str, iteration: int, window: int) -> float:

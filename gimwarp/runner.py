@@ -130,11 +130,9 @@ class GIMRunner(OnPolicyRunner):
         save and return as at the end of a run): a chunk of a long run fits a bounded job."""
         self.total_time_limit_s = total_time_limit_s
         """Stop after the first iteration at which the run's training time reaches this many seconds,
-        counted across resumes (rsl-rl's tot_time, collection + learning, which checkpoints carry);
-        a resume that has reached it trains nothing. Every chunk of a long run given the same
-        budget ends the run there, however the chunks fall."""
-        self.budget_spent_at_start = False
-        """`learn` found total_time_limit_s reached already and trained nothing."""
+        counted across resumes (rsl-rl's tot_time, collection + learning, which checkpoints carry).
+        Every chunk of a long run given the same budget ends the run there, however the chunks
+        fall; train.py does not build a runner for a resume that has reached it."""
         self._learn_start = 0.0
         self._learn_iterations = (0, 0)
         """(first iteration, iteration count) of the `learn` under way."""
@@ -173,14 +171,6 @@ class GIMRunner(OnPolicyRunner):
         print(f"\nsignal {signum}: stopping after this iteration (again: at once, unsaved)", file=sys.stderr)
 
     def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
-        (spent,) = self._rank0_decides(self._budget_spent())
-        if spent:
-            self.budget_spent_at_start = True
-            print(
-                f"Training budget of {self.total_time_limit_s / 60:g} min already reached after iteration "
-                f"{self.current_learning_iteration - 1}: nothing to train"
-            )
-            return
         self._learn_start = time.monotonic()
         self._learn_iterations = (self.current_learning_iteration, num_learning_iterations)
         try:
@@ -245,24 +235,22 @@ class GIMRunner(OnPolicyRunner):
             raise _StopAfterIteration(f"Time limit of {self.time_limit_s / 60:g} min reached")
         if spent:
             raise _StopAfterIteration(f"Training budget of {self.total_time_limit_s / 60:g} min reached")
-        if self.time_limit_s is not None and self.logger.writer is not None:
-            first, count = self._learn_iterations
-            eta = time_limit_eta(elapsed, it + 1 - first, self.time_limit_s, it, first + count - 1)
-            if eta is not None:  # rsl-rl's ETA above counts to the iteration limit
-                seconds, last = eta
-                print(
-                    f"{'ETA (time limit):':>40} {datetime.timedelta(seconds=int(seconds))}, "
-                    f"after iteration ~{last} of the {self.time_limit_s / 60:g} min limit"
-                )
-        if self.total_time_limit_s is not None and self.logger.writer is not None:
-            first, count = self._learn_iterations
-            used, timed = self.logger.tot_time, self.logger.timed_iterations
-            eta = time_limit_eta(used, timed, self.total_time_limit_s, it, first + count - 1)
+        if self.logger.writer is None:
+            return
+        # rsl-rl's ETA counts to the iteration limit; these to the time limits that come first
+        first, count = self._learn_iterations
+        last_it = first + count - 1
+        for kind, limit, used, done in (
+            ("limit", self.time_limit_s, elapsed, it + 1 - first),
+            ("budget", self.total_time_limit_s, self.logger.tot_time, self.logger.timed_iterations),
+        ):
+            eta = None if limit is None else time_limit_eta(used, done, limit, it, last_it)
             if eta is not None:
                 seconds, last = eta
+                title = "ETA (time limit):" if kind == "limit" else "ETA (training budget):"
                 print(
-                    f"{'ETA (training budget):':>40} {datetime.timedelta(seconds=int(seconds))}, "
-                    f"after iteration ~{last} of the {self.total_time_limit_s / 60:g} min budget"
+                    f"{title:>40} {datetime.timedelta(seconds=int(seconds))}, "
+                    f"after iteration ~{last} of the {limit / 60:g} min {kind}"
                 )
 
     def save(self, path: str, infos: dict | None = None) -> None:

@@ -257,6 +257,18 @@ def per_iteration_time(values: np.ndarray) -> float:
     return float(np.mean(values[1:] if len(values) > 1 else values))
 
 
+def training_minutes(run: Run, iteration: int) -> float:
+    """Collection + learning time logged up to and including `iteration`, in minutes (NaN when the
+    run logged no times)."""
+    seconds = 0.0
+    for tag in TIMES.values():
+        if tag not in run.scalars:
+            return float("nan")
+        steps, values = run.scalars[tag]
+        seconds += float(values[steps <= iteration].sum())
+    return seconds / 60.0
+
+
 def time_to_reach(run: Run, tag: str, target: float) -> tuple[int | None, float]:
     """(First iteration whose `tag` value is >= target, training minutes to the end of it); (None,
     NaN) when it is never reached."""
@@ -267,13 +279,7 @@ def time_to_reach(run: Run, tag: str, target: float) -> tuple[int | None, float]
     if len(hit) == 0:
         return None, float("nan")
     it = int(steps[hit[0]])
-    seconds = 0.0
-    for time_tag in TIMES.values():
-        if time_tag not in run.scalars:
-            return it, float("nan")
-        t_steps, t_values = run.scalars[time_tag]
-        seconds += float(t_values[t_steps <= it].sum())
-    return it, seconds / 60.0
+    return it, training_minutes(run, it)
 
 
 DEFAULT_TARGETS = {"NLTS": 0.8, "MRTL": 5.0}

@@ -19,6 +19,13 @@ def _run(root, name: str, seed: int, level: float, **config) -> str:
     return str(run)
 
 
+def _labels(*runs: str) -> list[str]:
+    """The group name gimwarp.tables gives each run (its variant, with the settings that differ)."""
+    from gimwarp import tables
+
+    return [r.variant for r in tables.group_by_settings([tables.load_run(p) for p in runs])]
+
+
 def test_an_ab_of_one_variant_is_two_groups(tmp_path):
     from gimwarp import tables
 
@@ -57,12 +64,11 @@ def test_a_config_saved_before_a_field_existed_groups_with_what_it_trained_as(tm
 
 
 def test_a_long_difference_is_counted_not_listed(tmp_path):
-    from gimwarp import tables
 
     a = _run(tmp_path, "a", 1, 1.0, num_steps_per_env=24, tf32_matmul=True, estimator={"temperature": 3.0})
     b = _run(tmp_path, "b", 1, 2.0, num_steps_per_env=100, tf32_matmul=False, estimator={"temperature": 1.0})
     c = _run(tmp_path, "c", 1, 3.0, num_steps_per_env=50, tf32_matmul=False, estimator={"temperature": 2.0})
-    names = [r.variant for r in tables.group_by_settings([tables.load_run(p) for p in (a, b, c)])]
+    names = _labels(a, b, c)
     assert len(set(names)) == 3
     assert names[0] == "gimloco [estimator.temperature=3.0, num_steps_per_env=24, tf32_matmul=True]"
     # a fourth differing key is counted
@@ -77,32 +83,15 @@ def test_a_long_difference_is_counted_not_listed(tmp_path):
         save_interval=5,
         ppo={"gamma": 0.9},
     )
-    names = [r.variant for r in tables.group_by_settings([tables.load_run(p) for p in (a, d)])]
+    names = _labels(a, d)
     assert names[1] == "gimloco [ppo.gamma=0.9]"  # save_interval is not a setting
-    e = _run(
-        tmp_path,
-        "e",
-        1,
-        4.0,
-        num_steps_per_env=100,
-        tf32_matmul=False,
-        estimator={"temperature": 1.0},
-        ppo={"gamma": 0.9},
-    )
-    names = [r.variant for r in tables.group_by_settings([tables.load_run(p) for p in (a, e)])]
+    named_alike = {"num_steps_per_env": 100, "estimator": {"temperature": 1.0}, "ppo": {"gamma": 0.9}}
+    e = _run(tmp_path, "e", 1, 4.0, tf32_matmul=False, **named_alike)
+    names = _labels(a, e)
     assert names[1].startswith(
         "gimloco [estimator.temperature=1.0, num_steps_per_env=100, ppo.gamma=0.9, +1 more #"
     )
     # two settings that agree on the three named keys and differ in a fourth keep apart
-    f = _run(
-        tmp_path,
-        "f",
-        1,
-        4.0,
-        num_steps_per_env=100,
-        tf32_matmul=True,
-        estimator={"temperature": 1.0},
-        ppo={"gamma": 0.9},
-    )
-    names = [r.variant for r in tables.group_by_settings([tables.load_run(p) for p in (a, e, f)])]
+    f = _run(tmp_path, "f", 1, 4.0, tf32_matmul=True, **named_alike)
+    names = _labels(a, e, f)
     assert len(set(names)) == 3, names
