@@ -97,10 +97,16 @@ def test_device_update_is_rsl_rl_update_bit_for_bit(variant):
 
 def test_device_update_is_close_to_stock_rsl_rl():
     """Against rsl-rl exactly as shipped (foreach Adam): equal up to Adam's rounding."""
+    _, _, start, _ = _train("gimloco", device_lr=False, iterations=0)
     ref_losses, ref_lrs, ref_params, _ = _train("gimloco", device_lr=False, fused_reference=False)
     losses, lrs, params, _ = _train("gimloco", device_lr=True)
     assert lrs == ref_lrs
-    torch.testing.assert_close(params, ref_params, rtol=1e-3, atol=1e-4)
+    # Adam divides by sqrt(v): an element whose gradient is rounding noise steps by up to the
+    # learning rate either way, so which elements differ depends on the CPU's vector kernels (one
+    # in 556 K by 2e-4 on one machine, none on another). The update as a whole must agree.
+    diff, update = params - ref_params, ref_params - start
+    assert diff.norm() <= 1e-3 * update.norm(), (diff.norm(), update.norm())
+    assert (diff.abs() > 1e-4).float().mean() <= 1e-4, int((diff.abs() > 1e-4).sum())
     for k in ref_losses[-1]:
         assert losses[-1][k] == pytest.approx(ref_losses[-1][k], rel=1e-4, abs=1e-6), k
 
