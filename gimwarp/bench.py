@@ -4,7 +4,8 @@
     python -m gimwarp.bench --device cpu --num-envs 64 --steps 20
 
 For each num_envs it builds the env on the curriculum grid and prints:
-- env steps/s of `env.step` with uniform random actions in [-1, 1] (graph-captured step on CUDA);
+- env steps/s of `env.step` with uniform random actions in [-1, 1] (graph-captured step on CUDA),
+  the median of --repeats wall-clock blocks of --steps steps, each block printed too;
 - raw physics: `decimation` x `mujoco_warp.step` on the same model and data, in env steps/s
   (physics steps/s / decimation), i.e. the ceiling, and the env's share of it;
 - the per-step split, timed in place with CUDA events around the env's two graphs: physics (PD
@@ -28,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -52,6 +54,10 @@ class BenchConfig:
     """Timed env steps per measurement (after warm-up)."""
     warmup: int = 20
     """Untimed env steps first (also lets resets spread out)."""
+    repeats: int = 3
+    """Wall-clock blocks of `steps` env steps; the table's env figure is their median and prints
+    each block (a fresh machine's first process has read 0.65-0.78 of raw where the next read 0.96:
+    the blocks show whether such a reading is a transient)."""
     terrain: str = "grid"
     """"grid" (the curriculum grid) or "flat"."""
     leg_collisions: bool = True
@@ -174,6 +180,7 @@ def measure(
     compile_workers: int | None = None,
     hfield_guard: bool = True,
     project_hfield_collision: bool = True,
+    repeats: int = 1,
 ) -> dict:
     """One row of the table."""
     t0 = time.perf_counter()
@@ -208,8 +215,10 @@ def measure(
 
     for _ in range(warmup):
         full_step()
-    # 1. The env step as a user runs it: wall clock over `steps` steps.
-    env_step = _time(full_step, steps, dev)
+    # 1. The env step as a user runs it: wall clock over `steps` steps, `repeats` times (the median
+    # is the figure).
+    blocks = [_time(full_step, steps, dev) for _ in range(repeats)]
+    env_step = statistics.median(blocks)
     env_contacts = float(env.d.nacon.numpy()[0]) / num_envs  # the env's own load, before any raw step
     env_rows = env.d.nefc.numpy()
     # 2. The same steps split in place: physics graph vs the rest (CUDA events), torch alone.
@@ -265,6 +274,7 @@ def measure(
         "raw_physics_steps_per_s": num_envs * env.cfg.sim.decimation / raw_step,
         "share_of_raw": raw_step / env_step,
         "ms_env_step": 1e3 * env_step,
+        "ms_env_step_blocks": [1e3 * b for b in blocks],
         "ms_raw_physics": 1e3 * raw_step,
         "ms_physics": 1e3 * physics,
         "ms_kernels": 1e3 * kernels,
@@ -312,6 +322,7 @@ def check(cfg: BenchConfig) -> wp.Device:
         check_int("--num-envs", n, 1)
     check_int("--steps", cfg.steps, 1)
     check_int("--warmup", cfg.warmup, 0)
+    check_int("--repeats", cfg.repeats, 1)
     check_choice("--terrain", cfg.terrain, TERRAIN_KINDS)
     if cfg.resolution is not None:
         check_positive("--resolution", cfg.resolution)
@@ -352,6 +363,7 @@ def main(cfg: BenchConfig) -> list[dict]:
             cfg.compile_workers,
             cfg.hfield_guard,
             cfg.project_hfield_collision,
+            cfg.repeats,
         )
         rows.append(row)
         print(
@@ -362,6 +374,8 @@ def main(cfg: BenchConfig) -> list[dict]:
             f"project kernels {row['ms_kernels']:.3f} (in place) + torch {row['ms_torch']:.3f} (alone) "
             f"+ remainder {row['ms_remainder']:.3f}; "
             f"raw mujoco_warp.step x decimation {row['ms_raw_physics']:.3f}\n"
+            f"{'':16}env step per block of {cfg.steps} steps (the median above): "
+            f"{', '.join(f'{b:.3f}' for b in row['ms_env_step_blocks'])} ms\n"
             f"{'':16}build {row['s_build']:.1f} s (terrain {row['s_terrain']:.1f} s), "
             f"first steps {row['s_first_step']:.1f} s, contacts per env {row['contacts_per_env']:.1f} "
             f"(raw {row['raw_contacts_per_env']:.1f}) "

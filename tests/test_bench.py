@@ -21,12 +21,16 @@ def test_env_bench_reports_every_column(tmp_path):
         num_envs=(8,),
         steps=3,
         warmup=2,
+        repeats=3,
         startup=False,
         resolution=0.1,
         njmax=80,
         json_out=str(out),
     )
     (row,) = bench.main(cfg)
+    blocks = row["ms_env_step_blocks"]
+    assert len(blocks) == 3 and all(_positive(b) for b in blocks)
+    assert row["ms_env_step"] == sorted(blocks)[1]  # the median block is the figure
     for key in ("env_steps_per_s", "raw_env_steps_per_s", "ms_env_step", "ms_raw_physics", "ms_physics"):
         assert _positive(row[key]), key
     assert row["ms_kernels"] >= 0.0 and row["ms_torch"] >= 0.0

@@ -49,6 +49,7 @@ def test_commands_check_the_device_first(command):
         (lambda: bench.main(bench.BenchConfig(num_envs=())), r"--num-envs = \(\) .* one or more"),
         (lambda: bench.main(bench.BenchConfig(steps=0)), r"--steps = 0 .* integer >= 1"),
         (lambda: bench.main(bench.BenchConfig(warmup=-1)), r"--warmup = -1 .* integer >= 0"),
+        (lambda: bench.main(bench.BenchConfig(repeats=0)), r"--repeats = 0 .* integer >= 1"),
         (
             lambda: bench.main(bench.BenchConfig(terrain="rough")),
             r"--terrain = 'rough' .* \['grid', 'flat'\]",
