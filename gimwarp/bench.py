@@ -81,6 +81,9 @@ class BenchConfig:
     compile_workers: int | None = None
     """sim.compile_workers of every env built (1: Warp's lazy one-at-a-time compile); None: the
     config's (parallel on CUDA). Compares start-up with and without the parallel precompile."""
+    throughput: bool = True
+    """Measure the env step against the raw ceiling for each num_envs (off, --no-throughput: the
+    start-up alone, about 100 s on a fresh GPU machine instead of 3-4 minutes)."""
     startup: bool = True
     """Also measure start-up with a cold and a warm kernel cache, in fresh processes."""
     startup_num_envs: int = 4096
@@ -335,6 +338,8 @@ def check(cfg: BenchConfig) -> wp.Device:
             check_int(flag, value, low)
     if cfg.startup:
         check_int("--startup-num-envs", cfg.startup_num_envs, 1)
+    if not (cfg.throughput or cfg.startup):
+        raise ValueError("--no-throughput with --no-startup measures nothing: allowed at most one of the two")
     return resolve_device(cfg.device)
 
 
@@ -349,7 +354,7 @@ def main(cfg: BenchConfig) -> list[dict]:
         f"nconmax {cfg.nconmax or 'default'}  njmax {cfg.njmax or 'default'}"
     )
     rows = []
-    for n in cfg.num_envs:
+    for n in cfg.num_envs if cfg.throughput else ():
         row = measure(
             n,
             cfg.steps,

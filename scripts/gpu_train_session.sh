@@ -2,13 +2,16 @@
 # One device call (10 min) that checks the CUDA-graph update and measures issues 5's and 6's
 # figures, then spends what is left on a training chunk:
 #   bash scripts/gpu_train_session.sh OUT_DIR VARIANT TERRAIN [RESUME_CHECKPOINT] [CALL_SECONDS] [CHECKS]
-# CHECKS=1 (default) first runs gpu_tests/test_ppo_cuda.py, gimwarp.bench at 4096 / 8192 / 16384
+# CHECKS=1 (default) first measures the start-up with cold and warm caches (gimwarp.bench
+# --no-throughput: first, while the fresh machine's file cache is cold too), then runs
+# gpu_tests/test_ppo_cuda.py, gimwarp.bench at 4096 / 8192 / 16384
 # envs (the env's default contacts, the project's heightfield collision) and at 4096 on MuJoCo
 # Warp's guarded collision, and gimwarp.bench_learning's Table IV (4 variants, graph replay + TF32)
 # into OUT_DIR/checks/; training then replays PPO's minibatch step as a CUDA graph with TF32 matmuls
 # only if that test passed (OUT_DIR/checks/graph.txt says which). CHECKS=0 goes straight to training
 # with the graph on if logs/graph_ok exists from an earlier call (the warm machine's disk).
-# ONLY=NAME,NAME runs those checks alone (gpu_tests, kl, bench, bench_learning, render, bench_guard).
+# ONLY=NAME,NAME runs those checks alone (startup, gpu_tests, kl, bench, bench_learning, render,
+# bench_guard).
 # Training: scripts/train_chunk.sh into OUT_DIR/train (RUN_SUFFIX, and TOTAL_MINUTES for a run's
 # budget across calls, as exported by the caller).
 set -u
@@ -27,6 +30,8 @@ if [ "$checks" = 1 ]; then
     echo "== $name: $*" | tee -a "$out/checks/commands.txt"
     timeout "$limit" "$@" 2>&1 | grep -v '^Module' > "$out/checks/$name.txt"; tail -n "${TAIL:-4}" "$out/checks/$name.txt"
     tar -C "$out" -czf "$out/checks.tgz" checks; }  # after each: a call cut short still returns the rest
+  TAIL=2 check startup 240 python -m gimwarp.bench --device cuda --no-throughput \
+    --json-out "$out/checks/startup.json"
   check gpu_tests 150 python -m pytest -q -rA -p no:cacheprovider gpu_tests/test_ppo_cuda.py
   # the graph replay goes into training if its own test passed (-rA lists each test's outcome;
   # nothing when ONLY skips the check)

@@ -45,6 +45,38 @@ def test_env_bench_reports_every_column(tmp_path):
     assert json.loads(out.read_text())["rows"][0]["num_envs"] == 8
 
 
+def test_startup_alone_builds_no_env_in_the_process(tmp_path, monkeypatch, capsys):
+    """--no-throughput: the two start-up processes only (stood in for here: a cold one takes
+    minutes on this CPU), printed and written, no table row."""
+    from gimwarp import bench
+
+    calls = []
+
+    def fake_startup(n, terrain, device, cache, workers=None):
+        calls.append((n, terrain, device, cache))
+        return {
+            "terrain": 0.5,
+            "model": 2.0,
+            "precompile": 3.0,
+            "precompile_modules": 7,
+            "total": 9.0 - len(calls),
+            "first_step": 0.25,
+        }
+
+    monkeypatch.setattr(bench, "_startup_subprocess", fake_startup)
+    monkeypatch.setattr(bench, "measure", lambda *a, **k: pytest.fail("measured the throughput"))
+    out = tmp_path / "bench.json"
+    rows = bench.main(bench.BenchConfig(device="cpu", num_envs=(8,), throughput=False, json_out=str(out)))
+    assert rows == []
+    (cold_call, warm_call) = calls
+    assert cold_call[:3] == (8, "grid", "cpu") and cold_call[3] == warm_call[3]  # one cache, cold then warm
+    startup = json.loads(out.read_text())["startup"]
+    assert startup["cold"]["total"] == 8.0 and startup["warm"]["total"] == 7.0
+    printed = capsys.readouterr().out
+    assert "start-up (cold Warp and CUDA caches, num_envs 8): 8.0 s" in printed
+    assert "start-up (warm Warp and CUDA caches, num_envs 8): 7.0 s" in printed
+
+
 def test_raw_ceiling_runs_the_envs_solver_settings():
     """The raw-physics ceiling's model (MuJoCo Warp's collision of every geom) differs from the env's
     in collision alone: same time step, solver, iterations and buffer sizes."""

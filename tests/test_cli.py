@@ -51,6 +51,10 @@ def test_commands_check_the_device_first(command):
         (lambda: bench.main(bench.BenchConfig(warmup=-1)), r"--warmup = -1 .* integer >= 0"),
         (lambda: bench.main(bench.BenchConfig(repeats=0)), r"--repeats = 0 .* integer >= 1"),
         (
+            lambda: bench.main(bench.BenchConfig(throughput=False, startup=False)),
+            r"--no-throughput with --no-startup measures nothing",
+        ),
+        (
             lambda: bench.main(bench.BenchConfig(terrain="rough")),
             r"--terrain = 'rough' .* \['grid', 'flat'\]",
         ),
