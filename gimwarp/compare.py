@@ -27,6 +27,7 @@ METRICS = {
     "Metrics/NATS": "NATS",
     "Curriculum/max_command_x": "max velocity command (m/s)",
     "Curriculum/command_score": "command curriculum score (widens above 0.8)",
+    "Curriculum/command_score_reset_step": "that score as legged_gym samples it (one step per episode)",
     "Loss/learning_rate": "PPO learning rate (geometric mean)",
     "Loss/kl_update": "whole-update KL",
     "Loss/estimator_velocity": "estimator velocity loss",

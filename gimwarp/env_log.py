@@ -73,6 +73,7 @@ class EnvLogMixin:
         if "episode_given_s" not in state:  # checkpoints from before it existed: full episodes
             state["episode_given_s"] = np.full(self.num_envs, self.cfg.episode_length_s, np.float32)
         state.setdefault("hfield_faults", np.zeros(1, np.int32))  # before the heightfield guard
+        state.setdefault("reset_step_sample", np.zeros(2, np.float32))  # a log accumulator, added later
         missing = set(arrays) - set(state)
         if missing:
             raise ValueError(f"env state is missing {sorted(missing)} (saved by another version or config?)")
@@ -139,6 +140,10 @@ class EnvLogMixin:
         averaged over every env and step of the interval (finished or not), so they are defined
         even when no episode ended: the reward sums grown in place since the last call plus those
         that finished episodes moved into the log accumulators.
+        Curriculum/command_score: what the command curriculum compares with its threshold (the
+        interval's finished episodes); Curriculum/command_score_reset_step: the same score over the
+        episodes that ended at a multiple of the episode length, the sample legged_gym's and
+        HIMloco's rule reads (logged only; NaN in the intervals without one).
         """
         with wp.ScopedDevice(self.wp_device):
             curriculum.mean_terrain_level(self.terrain_level, self.mean_terrain_level)
@@ -175,16 +180,20 @@ class EnvLogMixin:
             log["Capacity/peak_constraint_rows_per_world"] = peak[0].clone()
             log["Capacity/peak_contacts_per_env"] = peak[1] / self.num_envs
             log["Episode/finished"] = counts[0].clone()
-            curriculum_on = self.cfg.commands.curriculum and not self.cfg.eval_mode and scales[lin] != 0.0
-            if curriculum_on:
+            if self.command_curriculum_on:
                 finished = counts[0] > 0
                 score = sums[lin] / float(scales[lin]) / self.max_episode_length / episodes
                 # the number the command curriculum compares with commands.curriculum_threshold (NaN
                 # when no episode ended: the curriculum then reads 0 and does not widen)
                 nan = torch.full_like(score, float("nan"))
                 log["Curriculum/command_score"] = torch.where(finished, score, nan)
+                # what legged_gym's rule would have read: the episodes that ended at the interval's
+                # multiple of the episode length, if it held one and any ended there (else NaN)
+                sample = wp.to_torch(self.reset_step_sample)
+                one_step = sample[0] / sample[1].clamp(min=1.0)
+                log["Curriculum/command_score_reset_step"] = torch.where(sample[1] > 0, one_step, nan)
             out = {k: v.clone() for k, v in log.items()}
-            if curriculum_on:
+            if self.command_curriculum_on:
                 self._command_curriculum(score, finished)
             self._clear_log_accumulators()
         return out
@@ -193,6 +202,7 @@ class EnvLogMixin:
         """Start a new log interval: the finished-episode sums, counters and capacity peaks."""
         self.log_sums.zero_()
         self.log_counts.zero_()
+        self.reset_step_sample.zero_()
         self.counters.zero_()
         self.hfield_faults.zero_()
         self.capacity_peak.zero_()

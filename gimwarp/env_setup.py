@@ -250,9 +250,15 @@ class EnvSetupMixin:
         self.last_increase = wp.array([0], dtype=int)
         self.mean_tracking = z(1, dtype=float)
         self.tracking_accum = z(2, dtype=float)
+        self.reset_step_sample = z(2, dtype=float)  # legged_gym's curriculum sample, logged only
         # rewards and logs
         self.reward_scales_np = rewards.reward_scales(cfg.rewards.weights, self.dt)
         self.reward_scales = wp.array(self.reward_scales_np)
+        lin = rewards.REWARD_TERMS.index("tracking_lin_vel")
+        self.command_curriculum_on = bool(
+            cfg.commands.curriculum and not cfg.eval_mode and self.reward_scales_np[lin] != 0.0
+        )
+        """The command curriculum runs (its score is the linear tracking reward's: none without it)."""
         self.reward = z(n, dtype=float)
         self.episode_sums = z((n, rewards.NUM_TERMS), dtype=float)
         self.log_sums = z(rewards.NUM_TERMS, dtype=float)

@@ -258,6 +258,61 @@ def update_command_curriculum(
 
 
 @wp.kernel
+def _sample_reset_step_score(
+    # in
+    max_episode_steps: int,
+    term: int,
+    inv_max_sum: float,
+    step: wp.array(dtype=int),
+    done: wp.array(dtype=int),
+    episode_sums: wp.array2d(dtype=float),
+    # out
+    sample_out: wp.array(dtype=float),
+):
+    worldid = wp.tid()
+    # step[0] counts the steps before this one: the max_episode_steps-th step and its multiples, as
+    # legged_gym's counter (incremented before its check) has it
+    if done[worldid] == 0 or (step[0] + 1) % max_episode_steps != 0:
+        return
+    wp.atomic_add(sample_out, 0, inv_max_sum * episode_sums[worldid, term])
+    wp.atomic_add(sample_out, 1, 1.0)
+
+
+def sample_reset_step_score(
+    max_episode_steps: int,
+    term: int,
+    inv_max_sum: float,
+    step: wp.array,
+    done: wp.array,
+    episode_sums: wp.array,
+    sample_out: wp.array,
+):
+    """Accumulate the score legged_gym's and HIMloco's command curriculum reads, for logging.
+
+    Their rule runs on the envs that reset at one env step in every max_episode_steps (a handful at
+    4096 envs), not on all the episodes that ended since the last check as update_command_curriculum
+    does here: the same mean, a far wider spread. Summed over those steps' finished episodes only;
+    the training does not use it. Run before the finished episodes' sums are cleared.
+
+    Args:
+      max_episode_steps: episode length in env steps; the sampled steps are its multiples (counted
+        from 1).
+      term: column of the linear tracking term in episode_sums.
+      inv_max_sum: 1 / (reward_scale * dt * max_episode_steps), the normalisation of mean_tracking.
+      step: (1,) int env-step counter (the steps before the one being finished).
+      done: (nworld,) int envs whose episode ended at this step.
+      episode_sums: (nworld, nterm) per-term episode sums, before the reset clears them.
+      sample_out: (2,) float accumulated (sum of scores, episodes) over the sampled steps.
+    """
+    wp.launch(
+        _sample_reset_step_score,
+        dim=done.shape[0],
+        inputs=[max_episode_steps, term, inv_max_sum, step, done, episode_sums],
+        outputs=[sample_out],
+    )
+
+
+@wp.kernel
 def _accumulate_masked(
     # in
     scale: float,

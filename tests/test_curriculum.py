@@ -7,6 +7,7 @@ from kernels.curriculum import (
     initial_terrain_levels,
     masked_mean,
     mean_terrain_level,
+    sample_reset_step_score,
     update_command_curriculum,
     update_env_origins,
     update_terrain_levels,
@@ -265,3 +266,25 @@ def test_masked_mean_and_mean_level(device):
         level_mean = wp.full(1, 5.0, dtype=float)
         mean_terrain_level(wp.array(level), level_mean)
         np.testing.assert_allclose(level_mean.numpy()[0], level.mean(), rtol=1e-5)
+
+
+def test_reset_step_sample_reads_only_the_episode_lengths_multiples(device):
+    """legged_gym's command-curriculum sample: the finished episodes' normalised linear tracking
+    sums at the L-th, 2L-th, ... env step (counted from 1), summed with their count; nothing from
+    running envs or from other steps."""
+    rng = np.random.default_rng(8)
+    n, nterm, term, length = 300, 5, 2, 50
+    inv = 1.0 / (1.0 * 0.02 * length)
+    with wp.ScopedDevice(device):
+        sample = wp.zeros(2, dtype=float)
+        expected = np.zeros(2)
+        for step in (0, 48, 49, 50, 98, 99, 149):  # steps before the finished one
+            done = (rng.uniform(size=n) < 0.1).astype(np.int32)
+            sums = rng.uniform(0.0, 1.0, (n, nterm)).astype(F)
+            sample_reset_step_score(
+                length, term, inv, wp.array([step], dtype=int), wp.array(done), wp.array(sums), sample
+            )
+            if (step + 1) % length == 0:
+                expected += [inv * sums[done != 0, term].sum(), (done != 0).sum()]
+        assert expected[1] > 0  # three sampled steps, envs among them done
+        np.testing.assert_allclose(sample.numpy(), expected, rtol=1e-5)

@@ -147,6 +147,8 @@ def test_diverged_state_resets_only_that_env_and_is_counted(device):
     assert np.isfinite(env.episode_sums.numpy()).all()
     log = env.episode_log()
     assert log["Robustness/diverged_resets"].item() == 1
+    sampled = log.pop("Curriculum/command_score_reset_step")
+    assert torch.isnan(sampled)  # NaN by design: no episode-length multiple among these few steps
     for key, value in log.items():
         assert torch.isfinite(value).all(), key
 
@@ -309,9 +311,40 @@ def test_the_command_curriculum_score_is_logged_as_the_rule_reads_it(device):
     sums[lin] = 0.7 * scale * env.max_episode_length * 3  # three episodes, 70 % of the full score
     env.log_sums.assign(sums)
     env.log_counts.assign(np.array([3, 0], np.int32))
+    env.reset_step_sample.assign(np.array([0.9 + 0.5, 2.0], np.float32))  # two episodes at a multiple
     log = env.episode_log()
     assert log["Curriculum/command_score"].item() == pytest.approx(0.7, rel=1e-5)
     assert env.mean_tracking.numpy()[0] == pytest.approx(0.7, rel=1e-5)  # what the rule compared
+    assert log["Curriculum/command_score_reset_step"].item() == pytest.approx(0.7, rel=1e-5)
+    assert math.isnan(env.episode_log()["Curriculum/command_score_reset_step"].item())  # cleared
+
+
+def test_the_reset_step_sample_is_the_finished_episodes_at_the_episode_length(device):
+    """The env accumulates legged_gym's sample at the step that completes an episode length (the
+    10th, 20th, ...): the episodes that ended there (time-outs staggered by the random initial
+    lengths) with their normalised linear tracking sums, read here from the log accumulators'
+    growth at that step; nothing from the other steps."""
+    from kernels import rewards
+
+    cfg = small_cfg(16, **{"terrain.kind": "flat", "episode_length_s": 0.2})  # 10 env steps
+    assert cfg.init.random_episode_start  # the first time-outs spread over the 10 steps
+    env = Go2Env(cfg, device=device)
+    assert env.max_episode_length == 10 and env.command_curriculum_on
+    env.log_interval = 1000  # no log in between: the accumulators only grow
+    lin = rewards.REWARD_TERMS.index("tracking_lin_vel")
+    inv = 1.0 / (float(env.reward_scales_np[lin]) * env.max_episode_length)
+    zero = torch.zeros((16, 12), device=env.device)
+    expected, ended = np.zeros(2), 0
+    for _ in range(25):
+        step = int(env.step_count.numpy()[0])
+        sums, counts = env.log_sums.numpy()[lin], env.log_counts.numpy()[0]
+        env.step(zero)
+        finished = env.log_counts.numpy()[0] - counts
+        ended += finished
+        if (step + 1) % 10 == 0:
+            expected += [inv * (env.log_sums.numpy()[lin] - sums), finished]
+    assert expected[1] > 0 and ended > expected[1]  # some at the sampled steps, more at others
+    np.testing.assert_allclose(env.reset_step_sample.numpy(), expected, rtol=1e-4)
 
 
 def test_curriculum_state_restarts_every_env_at_its_saved_level(device):
