@@ -1,5 +1,9 @@
 """Table I's definitions and files: the evaluation terrains and command ranges, the tracking
-metric (pure), and the table as the paper lays it out. gimwarp/evaluate.py runs the rollouts."""
+metric (pure), and the table as the paper lays it out. gimwarp/evaluate.py runs the rollouts;
+
+    python -m gimwarp.table1 --reports results/table1_A results/table1_B --out-dir results/table1_AB
+
+puts reports evaluated apart (same protocol) side by side."""
 
 from __future__ import annotations
 
@@ -146,8 +150,15 @@ def format_table(report: dict) -> str:
         f"{t}: " + ", ".join(f"{k} {v:g}" for k, v in rec.items() if k not in ("types",))
         for t, rec in s["terrains"].items()
     )
+    if "columns" in s:  # merged from reports evaluated apart: each column's own card and commit
+        where = "; ".join(
+            f"{lab}: {c['card']}, commit {str(c['commit'])[:7]}" for lab, c in s["columns"].items()
+        )
+        where = f"num_envs {s['num_envs']}, seed {s['seed']}; {where}"
+    else:
+        where = f"card {s['card']}, num_envs {s['num_envs']}, seed {s['seed']}, commit {s['commit']}"
     footer = (
-        f"card {s['card']}, num_envs {s['num_envs']}, seed {s['seed']}, commit {s['commit']}\n"
+        f"{where}\n"
         f"spawn: within +/-{s.get('spawn_range', 1.0)} m of the tile centre, from standstill\n"
         f"terrains: {terrain_text}\n"
         f"checkpoints: " + "; ".join(f"{lab} = {p}" for lab, p in zip(labels, s["checkpoints"], strict=True))
@@ -171,8 +182,121 @@ def write_report(report: dict, out_dir: str) -> list[str]:
     w.writeheader()
     s = report["settings"]
     for c in report["results"]:
-        extra = {"difficulty": s["difficulty"], "steps": s["steps"], "card": s["card"], "commit": s["commit"]}
+        column = s.get("columns", {}).get(c["label"], s)  # a merged report's columns differ in both
+        extra = {
+            "difficulty": s["difficulty"],
+            "steps": s["steps"],
+            "card": column["card"],
+            "commit": column["commit"],
+        }
         w.writerow({**{k: c[k] for k in fields}, **extra})
     atomic_write_text(paths[1], buf.getvalue())
     atomic_write_text(paths[2], format_table(report) + "\n")
     return paths
+
+
+# ------------------------------------------------------------------------------------------------
+# Side by side: reports evaluated apart (a checkpoint per session; older checkpoints are not kept)
+
+PROTOCOL_KEYS = (
+    "num_envs",
+    "trials",
+    "repeats",
+    "steps",
+    "command_interval",
+    "difficulty",
+    "seed",
+    "grid_seeds",
+    "spawn_range",
+    "cols",
+    "ranges",
+    "terrains",
+    "disturbances",
+    "falls",
+)
+"""Settings that define the trials: reports put side by side must agree in all of them (the card,
+commit and date of each column may differ)."""
+
+
+def merge_reports(reports: list[dict], labels: list[str] | None = None) -> dict:
+    """One Table I of several gimwarp.evaluate reports, their columns side by side in order.
+
+    The reports must share the protocol (PROTOCOL_KEYS): the same trials, terrains, ranges and
+    seeds, so that each column saw the same robots, commands and spawn points. Each column keeps
+    the card and commit of its own report. labels renames the columns (one per column over all
+    reports); the merged labels must be unique.
+    """
+    if not reports:
+        raise ValueError("--reports is empty: allowed one or more table1.json reports")
+    first = reports[0]["settings"]
+    for i, report in enumerate(reports[1:], start=2):
+        s = report["settings"]
+        differ = [k for k in PROTOCOL_KEYS if s.get(k) != first.get(k)]
+        if differ:
+            shown = ", ".join(f"{k} {s.get(k)!r} (first: {first.get(k)!r})" for k in differ)
+            raise ValueError(
+                f"--reports: report {i} was evaluated under another protocol than the first: {shown}; "
+                "allowed only reports that agree in " + ", ".join(PROTOCOL_KEYS)
+            )
+    old = [(i, label) for i, r in enumerate(reports) for label in r["settings"]["labels"]]
+    new = list(labels) if labels else [label for _, label in old]
+    if len(new) != len(old):
+        raise ValueError(f"--labels has {len(new)} labels: allowed one per column, {len(old)} here")
+    duplicates = sorted({x for x in new if new.count(x) > 1})
+    if duplicates:
+        raise ValueError(
+            f"--labels: the columns' labels {duplicates} repeat: allowed unique labels (pass --labels)"
+        )
+    rename = dict(zip(old, new, strict=True))
+    results, checkpoints, columns = [], [], {}
+    for i, report in enumerate(reports):
+        s = report["settings"]
+        for label, checkpoint in zip(s["labels"], s["checkpoints"], strict=True):
+            checkpoints.append(checkpoint)
+            columns[rename[(i, label)]] = {"card": s["card"], "commit": s["commit"], "date": s.get("date")}
+        results += [{**c, "label": rename[(i, c["label"])]} for c in report["results"]]
+    settings = {k: first[k] for k in PROTOCOL_KEYS if k in first}
+    one = {k: {c[k] for c in columns.values()} for k in ("card", "commit")}
+    settings.update(
+        labels=new,
+        checkpoints=checkpoints,
+        columns=columns,
+        card=next(iter(one["card"])) if len(one["card"]) == 1 else "per column",
+        commit=next(iter(one["commit"])) if len(one["commit"]) == 1 else "per column",
+    )
+    return {"settings": settings, "results": results}
+
+
+def read_report(path: str) -> dict:
+    """A table1.json, given as the file or the folder that holds it."""
+    if os.path.isdir(path):
+        path = os.path.join(path, "table1.json")
+    if not os.path.isfile(path):
+        raise ValueError(f"--reports: {path!r} is not a table1.json: allowed gimwarp.evaluate's reports")
+    with open(path) as f:
+        return json.load(f)
+
+
+@dataclass
+class MergeArgs:
+    reports: tuple[str, ...]
+    """table1.json files of gimwarp.evaluate (or their folders), one or more columns each."""
+    labels: tuple[str, ...] | None = None
+    """Column labels, one per column over all reports in order; None: the reports' own."""
+    out_dir: str = "results/table1_merged"
+    """Folder of the merged table1.json, table1.csv and table1.txt."""
+
+
+def main(args: MergeArgs) -> dict:
+    report = merge_reports([read_report(p) for p in args.reports], list(args.labels) if args.labels else None)
+    paths = write_report(report, args.out_dir)
+    print(format_table(report))
+    for p in paths:
+        print(f"wrote {p}")
+    return report
+
+
+if __name__ == "__main__":
+    import tyro
+
+    main(tyro.cli(MergeArgs))
