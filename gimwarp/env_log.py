@@ -188,7 +188,8 @@ class EnvLogMixin:
                 nan = torch.full_like(score, float("nan"))
                 log["Curriculum/command_score"] = torch.where(finished, score, nan)
                 # what legged_gym's rule would have read: the episodes that ended at the interval's
-                # multiple of the episode length, if it held one and any ended there (else NaN)
+                # multiple of the episode length, if it held one and any ended there (else NaN; one
+                # multiple at most while the rollout is shorter than an episode)
                 sample = wp.to_torch(self.reset_step_sample)
                 one_step = sample[0] / sample[1].clamp(min=1.0)
                 log["Curriculum/command_score_reset_step"] = torch.where(sample[1] > 0, one_step, nan)
