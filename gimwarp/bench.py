@@ -29,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -105,6 +106,25 @@ def _time(fn, iters: int, device: wp.Device) -> float:
         fn()
     _sync(device)
     return (time.perf_counter() - t0) / iters
+
+
+def machine_load(device: wp.Device) -> dict:
+    """The host's 1-minute load average and, on CUDA, the GPU's SM clock in MHz (nvidia-smi, by
+    the device's ordinal; None where it is missing): what a low reading is checked against (a busy
+    host launches late, a clocked-down GPU runs slow)."""
+    clock = None
+    if device.is_cuda and shutil.which("nvidia-smi"):
+        query = [
+            "nvidia-smi",
+            "--query-gpu=clocks.sm",
+            "--format=csv,noheader,nounits",
+            "-i",
+            str(device.ordinal),
+        ]
+        out = subprocess.run(query, capture_output=True, text=True, timeout=10)
+        if out.returncode == 0 and out.stdout.strip().isdigit():
+            clock = int(out.stdout.strip())
+    return {"load_avg_1min": os.getloadavg()[0], "gpu_sm_clock_mhz": clock}
 
 
 def _graph_or_call(fn, device: wp.Device):
@@ -222,6 +242,7 @@ def measure(
     # is the figure).
     blocks = [_time(full_step, steps, dev) for _ in range(repeats)]
     env_step = statistics.median(blocks)
+    load = machine_load(dev)  # right after the timed blocks
     env_contacts = float(env.d.nacon.numpy()[0]) / num_envs  # the env's own load, before any raw step
     env_rows = env.d.nefc.numpy()
     # 2. The same steps split in place: physics graph vs the rest (CUDA events), torch alone.
@@ -278,6 +299,7 @@ def measure(
         "share_of_raw": raw_step / env_step,
         "ms_env_step": 1e3 * env_step,
         "ms_env_step_blocks": [1e3 * b for b in blocks],
+        **load,
         "ms_raw_physics": 1e3 * raw_step,
         "ms_physics": 1e3 * physics,
         "ms_kernels": 1e3 * kernels,
@@ -380,7 +402,8 @@ def main(cfg: BenchConfig) -> list[dict]:
             f"+ remainder {row['ms_remainder']:.3f}; "
             f"raw mujoco_warp.step x decimation {row['ms_raw_physics']:.3f}\n"
             f"{'':16}env step per block of {cfg.steps} steps (the median above): "
-            f"{', '.join(f'{b:.3f}' for b in row['ms_env_step_blocks'])} ms\n"
+            f"{', '.join(f'{b:.3f}' for b in row['ms_env_step_blocks'])} ms; then host load "
+            f"{row['load_avg_1min']:.1f}, GPU SM clock {row['gpu_sm_clock_mhz'] or '-'} MHz\n"
             f"{'':16}build {row['s_build']:.1f} s (terrain {row['s_terrain']:.1f} s), "
             f"first steps {row['s_first_step']:.1f} s, contacts per env {row['contacts_per_env']:.1f} "
             f"(raw {row['raw_contacts_per_env']:.1f}) "

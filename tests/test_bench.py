@@ -31,6 +31,7 @@ def test_env_bench_reports_every_column(tmp_path):
     blocks = row["ms_env_step_blocks"]
     assert len(blocks) == 3 and all(_positive(b) for b in blocks)
     assert row["ms_env_step"] == sorted(blocks)[1]  # the median block is the figure
+    assert row["load_avg_1min"] >= 0.0 and row["gpu_sm_clock_mhz"] is None  # no GPU clock on the CPU
     for key in ("env_steps_per_s", "raw_env_steps_per_s", "ms_env_step", "ms_raw_physics", "ms_physics"):
         assert _positive(row[key]), key
     assert row["ms_kernels"] >= 0.0 and row["ms_torch"] >= 0.0
@@ -75,6 +76,31 @@ def test_startup_alone_builds_no_env_in_the_process(tmp_path, monkeypatch, capsy
     printed = capsys.readouterr().out
     assert "start-up (cold Warp and CUDA caches, num_envs 8): 8.0 s" in printed
     assert "start-up (warm Warp and CUDA caches, num_envs 8): 7.0 s" in printed
+
+
+def test_machine_load_reads_the_gpu_clock_of_the_device(monkeypatch):
+    """nvidia-smi's SM clock of the bench's device (stood in for: no GPU here); None when it gives
+    no number."""
+    import subprocess
+    import types
+
+    from gimwarp import bench
+
+    calls = []
+
+    def fake_run(cmd, **kwargs):
+        calls.append(cmd)
+        return subprocess.CompletedProcess(cmd, 0, stdout=reply, stderr="")
+
+    monkeypatch.setattr(bench.shutil, "which", lambda name: "/usr/bin/" + name)
+    monkeypatch.setattr(bench.subprocess, "run", fake_run)
+    gpu = types.SimpleNamespace(is_cuda=True, ordinal=1)
+    reply = "1980\n"
+    load = bench.machine_load(gpu)
+    assert load["gpu_sm_clock_mhz"] == 1980 and load["load_avg_1min"] >= 0.0
+    assert calls[0][0] == "nvidia-smi" and calls[0][-2:] == ["-i", "1"]
+    reply = "[N/A]\n"
+    assert bench.machine_load(gpu)["gpu_sm_clock_mhz"] is None
 
 
 def test_raw_ceiling_runs_the_envs_solver_settings():
