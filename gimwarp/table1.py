@@ -253,7 +253,12 @@ def merge_reports(reports: list[dict], labels: list[str] | None = None) -> dict:
         s = report["settings"]
         for label, checkpoint in zip(s["labels"], s["checkpoints"], strict=True):
             checkpoints.append(checkpoint)
-            columns[rename[(i, label)]] = {"card": s["card"], "commit": s["commit"], "date": s.get("date")}
+            own = s.get("columns", {}).get(label)  # a merged report's columns keep theirs
+            columns[rename[(i, label)]] = own or {
+                "card": s["card"],
+                "commit": s["commit"],
+                "date": s.get("date"),
+            }
         results += [{**c, "label": rename[(i, c["label"])]} for c in report["results"]]
     settings = {k: first[k] for k in PROTOCOL_KEYS if k in first}
     one = {k: {c[k] for c in columns.values()} for k in ("card", "commit")}

@@ -77,6 +77,14 @@ def test_columns_side_by_side_keep_their_own_cells_card_and_commit():
     assert slopes_linear.split()[-6:] == ["1.000", "(25%)", "5.000", "(25%)", "6.000", "(25%)"]
 
 
+def test_a_merged_report_merges_again_with_its_columns_cards():
+    ab = table1.merge_reports([_report(["a"], commit="1" * 40), _report(["b"], card="GPU", commit="2" * 40)])
+    abc = table1.merge_reports([ab, _report(["c"], commit="3" * 40)])
+    assert abc["settings"]["labels"] == ["a", "b", "c"]
+    cols = abc["settings"]["columns"]
+    assert (cols["b"]["card"], cols["b"]["commit"], cols["c"]["commit"]) == ("GPU", "2" * 40, "3" * 40)
+
+
 def test_one_card_and_commit_stay_single_and_labels_rename_columns():
     a, b = _report(["gimloco"]), _report(["gimloco"], base=2.0)
     with pytest.raises(ValueError, match=r"labels \['gimloco'\] repeat"):
