@@ -1,0 +1,87 @@
+"""Where a trained policy tracks poorly on the curriculum grid: the per-step linear tracking score
+(NLTS's exp(-|v_xy - cmd_xy|^2 / 0.25)) and the falls, per terrain type and level, under the
+training's commands, disturbances, randomisation and observation noise, with every robot held at
+its assigned level (no terrain-level move, no command-range widening; a fallen robot restarts
+there).
+
+    python scripts/probe_tracking_map.py --policy results/training/gimloco_grid_s1_r3slow/policy.onnx \
+        [--num-envs 400] [--steps 1000] [--device cpu]
+
+Envs fill the grid's columns in legged_gym's blocks; within a block they cycle through the levels,
+so each (column, level) holds num_envs / (columns x levels) robots. The score is counted over every
+step, as the training's NLTS is (a fallen robot's restart included); falls are per robot and 20 s.
+An indication of where the per-step tracking is lost, not a benchmark.
+"""
+
+import argparse
+import time
+
+import numpy as np
+import torch
+import warp as wp
+
+from gimwarp.config import replace
+from gimwarp.env import Go2Env
+from gimwarp.export import load_policy
+from terrains.grid import column_types
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--policy", required=True, help="model_<it>.pt or policy.onnx (gim.json beside it)")
+    parser.add_argument("--num-envs", type=int, default=400)
+    parser.add_argument("--steps", type=int, default=1000, help="policy steps (50 Hz; 1000 = one episode)")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--seed", type=int, default=1)
+    args = parser.parse_args()
+    wp.config.quiet = True
+    actor, cfg = load_policy(args.policy)
+    env_cfg = replace(
+        cfg.env,
+        num_envs=args.num_envs,
+        seed=args.seed,
+        # the command range stays the base one: widening runs in the episode log, never called here
+        **{"terrain.curriculum": False, "init.random_episode_start": False},
+    )
+    env = Go2Env(env_cfg, device=args.device)
+    actor.to(env.device)
+    n, levels = env.num_envs, env.num_levels
+    column = env.terrain_type.numpy()
+    names = column_types(env_cfg.terrain.grid)
+    first = np.searchsorted(column, column)  # each env's block start (blocks are contiguous)
+    level = ((np.arange(n) - first) % levels).astype(np.int32)
+    state = env.curriculum_state_dict()
+    env.load_curriculum_state_dict({**state, "terrain_level": level})
+    env.log_interval = 1 << 30
+    cmd_t, lin_t = wp.to_torch(env.command), wp.to_torch(env.base_lin_vel)
+    score = torch.zeros(n, dtype=torch.float64, device=env.device)
+    falls = torch.zeros(n, dtype=torch.float64, device=env.device)
+    obs, t0 = env.get_observations(), time.perf_counter()
+    with torch.inference_mode():
+        for _ in range(args.steps):
+            cmd = cmd_t[:, :2].clone()  # the command in this step's observation
+            obs, _, done, extras = env.step(actor(obs))
+            err = ((lin_t[:, :2] - cmd) ** 2).sum(dim=1)
+            score += torch.exp(-err / 0.25).double()
+            falls += (done.bool() & ~extras["time_outs"].bool()).double()
+    score, falls = (score / args.steps).cpu().numpy(), (falls * 1000 / args.steps).cpu().numpy()
+    kinds = list(dict.fromkeys(names))
+    kind = np.array([names[c] for c in column])
+    print(
+        f"{args.policy}: {n} envs, {args.steps} steps, seed {args.seed}, device {args.device}, "
+        f"{time.perf_counter() - t0:.0f} s"
+    )
+    print("per-step linear tracking score (falls per robot and 20 s) by terrain type and level")
+    print(f"{'type':>13} " + " ".join(f"{lv:>11}" for lv in range(levels)) + f" {'all':>11}")
+    for k in kinds:
+        cells = []
+        for lv in [*range(levels), None]:
+            m = (kind == k) & ((level == lv) if lv is not None else True)
+            cells.append(f"{score[m].mean():.3f} ({falls[m].mean():.1f})" if m.any() else "-")
+        print(f"{k:>13} " + " ".join(f"{c:>11}" for c in cells))
+    overall = " ".join(f"{score[level == lv].mean():>11.3f}" for lv in range(levels))
+    print(f"{'all types':>13} {overall} {score.mean():>11.3f}")
+
+
+if __name__ == "__main__":
+    main()
