@@ -70,9 +70,8 @@ from gimwarp.table1 import (
     TERRAINS,
     CommandRange,
     alive_mask,
-    format_table,
+    publish,
     tracking_mse,
-    write_report,
 )
 from terrains import generators as gen
 from terrains.grid import GridConfig, TypesConfig
@@ -462,11 +461,7 @@ def main(args: EvaluateArgs) -> dict:
         cols=args.cols,
         spawn_range=args.spawn_range,
     )
-    paths = write_report(report, args.out_dir)
-    print(format_table(report))
-    for p in paths:
-        print(f"wrote {p}")
-    return report
+    return publish(report, args.out_dir)
 
 
 if __name__ == "__main__":

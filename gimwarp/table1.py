@@ -292,13 +292,19 @@ class MergeArgs:
     """Folder of the merged table1.json, table1.csv and table1.txt."""
 
 
-def main(args: MergeArgs) -> dict:
-    report = merge_reports([read_report(p) for p in args.reports], list(args.labels) if args.labels else None)
-    paths = write_report(report, args.out_dir)
+def publish(report: dict, out_dir: str) -> dict:
+    """Write the report's files into out_dir, print the table and the files written (the end of
+    gimwarp.evaluate's and of the merge's CLI)."""
+    paths = write_report(report, out_dir)
     print(format_table(report))
     for p in paths:
         print(f"wrote {p}")
     return report
+
+
+def main(args: MergeArgs) -> dict:
+    report = merge_reports([read_report(p) for p in args.reports], list(args.labels) if args.labels else None)
+    return publish(report, args.out_dir)
 
 
 if __name__ == "__main__":

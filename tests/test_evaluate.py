@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from gimwarp import evaluate as ev
+from gimwarp import table1
 from gimwarp.config_io import to_dict
 from gimwarp.env import Go2Env
 from gimwarp.export import build_actor
@@ -127,13 +128,13 @@ def test_tiny_evaluation_fills_every_cell(tiny_report):
     assert s["card"] == "CPU"
     assert s["terrains"]["stairs"]["step_height"] == pytest.approx(0.05 + 0.18 * 0.5)
     assert s["terrains"]["slopes"]["slope"] == pytest.approx(0.2)
-    table = ev.format_table(tiny_report)
+    table = table1.format_table(tiny_report)
     for text in ("TABLE I", "Slopes", "Stairs", "Linear", "Combined", "[-1, 1] m/s, [-1, 1] rad/s"):
         assert text in table
 
 
 def test_tiny_evaluation_report_files(tiny_report, tmp_path):
-    json_path, csv_path, txt_path = ev.write_report(tiny_report, str(tmp_path))
+    json_path, csv_path, txt_path = table1.write_report(tiny_report, str(tmp_path))
     with open(json_path) as f:
         saved = json.load(f)
     assert saved["settings"]["difficulty"] == 0.5
