@@ -25,6 +25,9 @@ from gimwarp.env import Go2Env
 from gimwarp.export import load_policy
 from terrains.grid import column_types
 
+MOVING = 0.2
+"""m/s: a command faster than this is a walk (the split's steps); slower ones are stands and turns."""
+
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -33,6 +36,9 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=1000, help="policy steps (50 Hz; 1000 = one episode)")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--resolution", type=float, default=None, help="grid sample spacing, m (default: the policy config's)"
+    )
     args = parser.parse_args()
     wp.config.quiet = True
     actor, cfg = load_policy(args.policy)
@@ -43,6 +49,8 @@ def main() -> None:
         # the command range stays the base one: widening runs in the episode log, never called here
         **{"terrain.curriculum": False, "init.random_episode_start": False},
     )
+    if args.resolution is not None:
+        env_cfg = replace(env_cfg, **{"terrain.grid.resolution": args.resolution})
     env = Go2Env(env_cfg, device=args.device)
     actor.to(env.device)
     n, levels = env.num_envs, env.num_levels
@@ -56,6 +64,10 @@ def main() -> None:
     cmd_t, lin_t = wp.to_torch(env.command), wp.to_torch(env.base_lin_vel)
     score = torch.zeros(n, dtype=torch.float64, device=env.device)
     falls = torch.zeros(n, dtype=torch.float64, device=env.device)
+    # the error split along and across the command, over the steps whose command is a walk (|cmd| >
+    # MOVING): is the score lost to a robot slower than its command, or to sideways drift?
+    along, across, moving = (torch.zeros(n, dtype=torch.float64, device=env.device) for _ in range(3))
+    speed_cmd = torch.zeros(n, dtype=torch.float64, device=env.device)
     obs, t0 = env.get_observations(), time.perf_counter()
     with torch.inference_mode():
         for _ in range(args.steps):
@@ -64,6 +76,16 @@ def main() -> None:
             err = ((lin_t[:, :2] - cmd) ** 2).sum(dim=1)
             score += torch.exp(-err / 0.25).double()
             falls += (done.bool() & ~extras["time_outs"].bool()).double()
+            norm = cmd.norm(dim=1)
+            walk = norm > MOVING
+            unit = cmd / norm.clamp_min(1e-6).unsqueeze(1)
+            v = lin_t[:, :2]
+            v_along = (v * unit).sum(dim=1)
+            v_across = v[:, 0] * unit[:, 1] - v[:, 1] * unit[:, 0]
+            moving += walk.double()
+            speed_cmd += torch.where(walk, norm, 0.0).double()
+            along += torch.where(walk, v_along, 0.0).double()
+            across += torch.where(walk, v_across**2, 0.0).double()
     score, falls = (score / args.steps).cpu().numpy(), (falls * 1000 / args.steps).cpu().numpy()
     kinds = list(dict.fromkeys(names))
     kind = np.array([names[c] for c in column])
@@ -81,6 +103,23 @@ def main() -> None:
         print(f"{k:>13} " + " ".join(f"{c:>11}" for c in cells))
     overall = " ".join(f"{score[level == lv].mean():>11.3f}" for lv in range(levels))
     print(f"{'all types':>13} {overall} {score.mean():>11.3f}")
+    along, across, moving, speed_cmd = (x.cpu().numpy() for x in (along, across, moving, speed_cmd))
+    print(
+        f"over the steps with |cmd_xy| > {MOVING} m/s: speed along the command / commanded speed "
+        "[RMS speed across it, m/s], by terrain type and level"
+    )
+    print(f"{'type':>13} " + " ".join(f"{lv:>11}" for lv in range(levels)) + f" {'all':>11}")
+    for k in kinds:
+        cells = []
+        for lv in [*range(levels), None]:
+            m = (kind == k) & ((level == lv) if lv is not None else True)
+            steps = moving[m].sum()
+            if steps == 0:
+                cells.append("-")
+                continue
+            ratio, rms = along[m].sum() / speed_cmd[m].sum(), np.sqrt(across[m].sum() / steps)
+            cells.append(f"{ratio:.2f} [{rms:.2f}]")
+        print(f"{k:>13} " + " ".join(f"{c:>11}" for c in cells))
 
 
 if __name__ == "__main__":
