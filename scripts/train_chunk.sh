@@ -5,7 +5,8 @@
 # a checkpoint is given), with small checkpoints (no env state: they must travel back, 16 MiB per
 # file), then copies the last checkpoint, the
 # exported policy, the resolved config, run_info.json and the TensorBoard events into OUT_DIR.
-# RESUME_CHECKPOINT "last": the newest model_*.pt of this run's folder (a warm machine's logs/).
+# RESUME_CHECKPOINT "last": the newest model_*.pt of this run's folder (a warm machine's logs/), else
+# of results/training/RUN/checkpoint/ (the last chunk's, carried to a fresh machine).
 # Extra train.py flags may come in $TRAIN_ARGS (e.g. TRAIN_ARGS="--num-steps-per-env 100"); a
 # RUN_SUFFIX keeps such runs apart (logs/VARIANT/VARIANT_TERRAIN_sSEED$RUN_SUFFIX). PLAY=1 then renders
 # the trained policy (gimwarp.play: GIF, tracking plot; it picks EGL first) into OUT_DIR.
@@ -24,7 +25,16 @@ args=(--variant "$variant" --terrain "$terrain" --max-iterations "$iters" --max-
 [ -n "${TRAIN_ARGS:-}" ] && args+=(${TRAIN_ARGS})
 run="logs/$variant/${variant}_${terrain}_s${seed}${RUN_SUFFIX:-}"
 if [ "$resume" = last ]; then
-  resume=$(ls -t "$run"/model_*.pt | head -n 1)
+  resume=$(ls -t "$run"/model_*.pt 2>/dev/null | head -n 1 || true)
+  # A fresh machine (the last one was taken back, or a later session) has no logs/: the checkpoint
+  # the previous chunk brought back, which scripts/collect_chunk.sh keeps in results/training/ and
+  # the call carries (tree + a staged part + ~10 MB fit the 64 MiB).
+  carried="results/training/${run##*/}/checkpoint"
+  [ -z "$resume" ] && resume=$(ls -t "$carried"/model_*.pt 2>/dev/null | head -n 1 || true)
+  if [ -z "$resume" ]; then
+    echo "train_chunk.sh: resume 'last': no model_*.pt in $run/ nor in $carried/ (carry it)" >&2
+    exit 2
+  fi
   echo "resuming from $resume"
 fi
 [ -n "$resume" ] && args+=(--resume "$resume")

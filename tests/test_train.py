@@ -364,6 +364,51 @@ def test_train_chunk_resumes_from_the_newest_checkpoint(tmp_path):
     assert args[args.index("--max-total-minutes") + 1] == "20"  # the run's budget across chunks
 
 
+@pytest.mark.parametrize("carried", [True, False])
+def test_train_chunk_resumes_on_a_fresh_machine_from_the_carried_checkpoint(tmp_path, carried):
+    """RESUME_CHECKPOINT "last" where logs/ holds no checkpoint (a machine taken back, a later
+    session): the one scripts/collect_chunk.sh kept in results/training/RUN/checkpoint/, which the
+    call carries; with neither, the chunk fails before train.py starts, naming both places."""
+    import os
+    import subprocess
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "train_chunk.sh"
+    stub = tmp_path / "bin" / "python"
+    stub.parent.mkdir()
+    run = tmp_path / "logs/himloco/himloco_grid_s1_r3"
+    stub.write_text(
+        f'#!/usr/bin/env bash\necho "$@" > {tmp_path}/args.txt\nmkdir -p {run}\n'
+        f"touch {run}/model_51.pt {run}/config.yaml {run}/run_info.json\n"
+    )
+    stub.chmod(0o755)
+    kept = tmp_path / "results/training/himloco_grid_s1_r3/checkpoint"
+    kept.mkdir(parents=True)
+    if carried:
+        (kept / "model_50.pt").touch()
+    env = {**os.environ, "PATH": f"{stub.parent}{os.pathsep}{os.environ['PATH']}", "RUN_SUFFIX": "_r3"}
+    done = subprocess.run(
+        ["bash", str(script), "himloco", "grid", "3", "1", "out", "last"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    if carried:
+        assert done.returncode == 0, done.stderr
+        args = (tmp_path / "args.txt").read_text().split()
+        resumed = args[args.index("--resume") + 1]
+        assert resumed == "results/training/himloco_grid_s1_r3/checkpoint/model_50.pt"
+        assert args[args.index("--run-name") + 1] == "himloco_grid_s1_r3"
+        assert (tmp_path / "out" / "model_51.pt").exists()
+    else:
+        assert done.returncode == 2
+        assert "logs/himloco/himloco_grid_s1_r3/" in done.stderr
+        assert "results/training/himloco_grid_s1_r3/checkpoint/" in done.stderr
+        assert not (tmp_path / "args.txt").exists()  # train.py never ran
+
+
 def _stored_targets(tmp_path, name: str, steps: int, *overrides: str):
     """A rollout of train.py's runner as rsl-rl's learn loop runs it (act, env.step,
     process_env_step), noise and random episode starts off: (the estimator targets its storage
