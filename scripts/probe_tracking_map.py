@@ -39,6 +39,12 @@ def main() -> None:
     parser.add_argument(
         "--resolution", type=float, default=None, help="grid sample spacing, m (default: the policy config's)"
     )
+    parser.add_argument(
+        "--settle-s",
+        type=float,
+        default=0.0,
+        help="split only steps whose command has held this long, s (not the transients after a switch)",
+    )
     args = parser.parse_args()
     wp.config.quiet = True
     actor, cfg = load_policy(args.policy)
@@ -68,6 +74,9 @@ def main() -> None:
     # MOVING): is the score lost to a robot slower than its command, or to sideways drift?
     along, across, moving = (torch.zeros(n, dtype=torch.float64, device=env.device) for _ in range(3))
     speed_cmd = torch.zeros(n, dtype=torch.float64, device=env.device)
+    settle = round(args.settle_s / env.dt)
+    held = torch.zeros(n, dtype=torch.int64, device=env.device)  # steps since the command last changed
+    prev = cmd_t[:, :2].clone()
     obs, t0 = env.get_observations(), time.perf_counter()
     with torch.inference_mode():
         for _ in range(args.steps):
@@ -76,8 +85,10 @@ def main() -> None:
             err = ((lin_t[:, :2] - cmd) ** 2).sum(dim=1)
             score += torch.exp(-err / 0.25).double()
             falls += (done.bool() & ~extras["time_outs"].bool()).double()
+            held = torch.where((cmd != prev).any(dim=1), 0, held + 1)
+            prev = cmd
             norm = cmd.norm(dim=1)
-            walk = norm > MOVING
+            walk = (norm > MOVING) & (held >= settle)
             unit = cmd / norm.clamp_min(1e-6).unsqueeze(1)
             v = lin_t[:, :2]
             v_along = (v * unit).sum(dim=1)
@@ -104,9 +115,10 @@ def main() -> None:
     overall = " ".join(f"{score[level == lv].mean():>11.3f}" for lv in range(levels))
     print(f"{'all types':>13} {overall} {score.mean():>11.3f}")
     along, across, moving, speed_cmd = (x.cpu().numpy() for x in (along, across, moving, speed_cmd))
+    share = moving.sum() / (n * args.steps)
     print(
-        f"over the steps with |cmd_xy| > {MOVING} m/s: speed along the command / commanded speed "
-        "[RMS speed across it, m/s], by terrain type and level"
+        f"over the steps with |cmd_xy| > {MOVING} m/s held >= {args.settle_s} s ({share:.0%} of all): speed "
+        "along the command / commanded speed [RMS speed across it, m/s], by terrain type and level"
     )
     print(f"{'type':>13} " + " ".join(f"{lv:>11}" for lv in range(levels)) + f" {'all':>11}")
     for k in kinds:
