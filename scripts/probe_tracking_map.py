@@ -5,7 +5,12 @@ its assigned level (no terrain-level move, no command-range widening; a fallen r
 there).
 
     python scripts/probe_tracking_map.py --policy results/training/gimloco_grid_s1_r3slow/policy.onnx \
-        [--num-envs 400] [--steps 1000] [--device cpu]
+        [--num-envs 400] [--steps 1000] [--device cpu] [--settle-s 1] [--resolution 0.025]
+
+Three tables: the score and falls; over the walking steps, the speed along the command as a share
+of the commanded speed and the RMS speed across it (is the score lost to a slow robot or to drift?);
+and each reward term's weighted value per second with the share of steps whose total
+only_positive_rewards clipped to 0, by type and level group (what the gait trades the tracking for).
 
 Envs fill the grid's columns in legged_gym's blocks; within a block they cycle through the levels,
 so each (column, level) holds num_envs / (columns x levels) robots. The score is counted over every
@@ -23,6 +28,7 @@ import warp as wp
 from gimwarp.config import replace
 from gimwarp.env import Go2Env
 from gimwarp.export import load_policy
+from kernels.rewards import REWARD_TERMS
 from terrains.grid import column_types
 
 MOVING = 0.2
@@ -77,11 +83,21 @@ def main() -> None:
     settle = round(args.settle_s / env.dt)
     held = torch.zeros(n, dtype=torch.int64, device=env.device)  # steps since the command last changed
     prev = cmd_t[:, :2].clone()
+    # each reward term's weighted value per second, from the env's episode sums (a step that ends an
+    # episode clears them: left out), and the steps whose total only_positive_rewards clipped to 0
+    sums_t = wp.to_torch(env.episode_sums)
+    terms = torch.zeros_like(sums_t, dtype=torch.float64)
+    term_steps, clipped = (torch.zeros(n, dtype=torch.float64, device=env.device) for _ in range(2))
     obs, t0 = env.get_observations(), time.perf_counter()
     with torch.inference_mode():
         for _ in range(args.steps):
             cmd = cmd_t[:, :2].clone()  # the command in this step's observation
-            obs, _, done, extras = env.step(actor(obs))
+            before = sums_t.clone()
+            obs, rew, done, extras = env.step(actor(obs))
+            going = ~done.bool()
+            terms += torch.where(going.unsqueeze(1), sums_t - before, 0.0).double()
+            term_steps += going.double()
+            clipped += (rew <= 0.0).double()
             err = ((lin_t[:, :2] - cmd) ** 2).sum(dim=1)
             score += torch.exp(-err / 0.25).double()
             falls += (done.bool() & ~extras["time_outs"].bool()).double()
@@ -132,6 +148,21 @@ def main() -> None:
             ratio, rms = along[m].sum() / speed_cmd[m].sum(), np.sqrt(across[m].sum() / steps)
             cells.append(f"{ratio:.2f} [{rms:.2f}]")
         print(f"{k:>13} " + " ".join(f"{c:>11}" for c in cells))
+
+    terms, term_steps, clipped = (x.cpu().numpy() for x in (terms, term_steps, clipped))
+    groups = [range(0, 3), range(3, 7), range(7, levels)]
+    short = [t.replace("tracking_", "trk_").replace("dof_pos_limits", "pos_lim") for t in REWARD_TERMS]
+    print("reward terms, weighted, per second; clipped: share of steps whose total was clipped to 0 (the")
+    print(f"training's only_positive_rewards: {env_cfg.rewards.only_positive_rewards})")
+    print(f"{'type':>13} {'levels':>6} " + " ".join(f"{t[:8]:>8}" for t in short) + f" {'clipped':>8}")
+    for k in kinds:
+        for g in groups:
+            m = (kind == k) & np.isin(level, list(g))
+            rate = terms[m].sum(axis=0) / (term_steps[m].sum() * env.dt)
+            cells = " ".join(f"{v:>8.3f}" for v in rate)
+            print(
+                f"{k:>13} {g.start}-{g.stop - 1:<4} {cells} {clipped[m].sum() / (m.sum() * args.steps):>8.2f}"
+            )
 
 
 if __name__ == "__main__":
