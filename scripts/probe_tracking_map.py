@@ -87,7 +87,8 @@ def main() -> None:
     # episode clears them: left out), and the steps whose total only_positive_rewards clipped to 0
     sums_t = wp.to_torch(env.episode_sums)
     terms = torch.zeros_like(sums_t, dtype=torch.float64)
-    term_steps, clipped = (torch.zeros(n, dtype=torch.float64, device=env.device) for _ in range(2))
+    term_steps, clipped, outside = (torch.zeros(n, dtype=torch.float64, device=env.device) for _ in range(3))
+    q, q_lo, q_hi = wp.to_torch(env.joint_pos), wp.to_torch(env.soft_lower), wp.to_torch(env.soft_upper)
     obs, t0 = env.get_observations(), time.perf_counter()
     with torch.inference_mode():
         for _ in range(args.steps):
@@ -98,6 +99,7 @@ def main() -> None:
             terms += torch.where(going.unsqueeze(1), sums_t - before, 0.0).double()
             term_steps += going.double()
             clipped += (rew <= 0.0).double()
+            outside += ((q < q_lo) | (q > q_hi)).any(dim=1).double()  # dof_pos_limits' steps
             err = ((lin_t[:, :2] - cmd) ** 2).sum(dim=1)
             score += torch.exp(-err / 0.25).double()
             falls += (done.bool() & ~extras["time_outs"].bool()).double()
@@ -149,19 +151,23 @@ def main() -> None:
             cells.append(f"{ratio:.2f} [{rms:.2f}]")
         print(f"{k:>13} " + " ".join(f"{c:>11}" for c in cells))
 
-    terms, term_steps, clipped = (x.cpu().numpy() for x in (terms, term_steps, clipped))
+    terms, term_steps, clipped, outside = (x.cpu().numpy() for x in (terms, term_steps, clipped, outside))
     groups = [range(0, 3), range(3, 7), range(7, levels)]
     short = [t.replace("tracking_", "trk_").replace("dof_pos_limits", "pos_lim") for t in REWARD_TERMS]
     print("reward terms, weighted, per second; clipped: share of steps whose total was clipped to 0 (the")
-    print(f"training's only_positive_rewards: {env_cfg.rewards.only_positive_rewards})")
-    print(f"{'type':>13} {'levels':>6} " + " ".join(f"{t[:8]:>8}" for t in short) + f" {'clipped':>8}")
+    print(f"training's only_positive_rewards: {env_cfg.rewards.only_positive_rewards}); outside: share of")
+    print("steps with a joint outside its soft range (where dof_pos_limits pays)")
+    head = " ".join(f"{t[:8]:>8}" for t in short)
+    print(f"{'type':>13} {'levels':>6} {head} {'clipped':>8} {'outside':>8}")
     for k in kinds:
         for g in groups:
             m = (kind == k) & np.isin(level, list(g))
             rate = terms[m].sum(axis=0) / (term_steps[m].sum() * env.dt)
             cells = " ".join(f"{v:>8.3f}" for v in rate)
+            steps = m.sum() * args.steps
             print(
-                f"{k:>13} {g.start}-{g.stop - 1:<4} {cells} {clipped[m].sum() / (m.sum() * args.steps):>8.2f}"
+                f"{k:>13} {g.start}-{g.stop - 1:<4} {cells} {clipped[m].sum() / steps:>8.2f}"
+                f" {outside[m].sum() / steps:>8.3f}"
             )
 
 
