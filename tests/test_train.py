@@ -284,10 +284,9 @@ def test_resume_without_a_run_name_continues_in_the_checkpoints_folder(tmp_path)
     assert other == str(tmp_path / "gimloco" / "other" / "model_1.pt")
 
 
-@pytest.mark.parametrize("fails", [True, False])
-def test_train_chunk_fails_with_train_py(tmp_path, fails):
-    """scripts/train_chunk.sh with a stub `python`: a failed train.py fails the chunk (no older
-    checkpoint passed off as its result); a run whose log filter prints nothing still succeeds."""
+def _run_train_chunk(tmp_path, stub_body: str, *args: str, **env_extra: str):
+    """scripts/train_chunk.sh ARGS in tmp_path, with `python` a bash stub running stub_body and
+    env_extra added to the environment; returns the finished process."""
     import os
     import subprocess
     from pathlib import Path
@@ -295,24 +294,28 @@ def test_train_chunk_fails_with_train_py(tmp_path, fails):
     script = Path(__file__).resolve().parents[1] / "scripts" / "train_chunk.sh"
     stub = tmp_path / "bin" / "python"
     stub.parent.mkdir()
-    run = "logs/gimloco/gimloco_grid_s1"
-    stub.write_text(
-        "#!/usr/bin/env bash\necho 'Module gimwarp.env loaded'\n"
-        + ("echo 'Traceback: boom'\nexit 1\n" if fails else "")
-        + f"mkdir -p {run} && touch {run}/model_3.pt {run}/config.yaml {run}/run_info.json\n"
-    )
+    stub.write_text("#!/usr/bin/env bash\n" + stub_body)
     stub.chmod(0o755)
+    env = {**os.environ, "PATH": f"{stub.parent}{os.pathsep}{os.environ['PATH']}", **env_extra}
+    return subprocess.run(
+        ["bash", str(script), *args], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60
+    )
+
+
+@pytest.mark.parametrize("fails", [True, False])
+def test_train_chunk_fails_with_train_py(tmp_path, fails):
+    """scripts/train_chunk.sh with a stub `python`: a failed train.py fails the chunk (no older
+    checkpoint passed off as its result); a run whose log filter prints nothing still succeeds."""
+    run = "logs/gimloco/gimloco_grid_s1"
     (tmp_path / run).mkdir(parents=True)
     for name in ("model_0.pt", "config.yaml", "run_info.json"):  # an earlier chunk's files
         (tmp_path / run / name).touch()
-    env = {**os.environ, "PATH": f"{stub.parent}{os.pathsep}{os.environ['PATH']}"}
-    done = subprocess.run(
-        ["bash", str(script), "gimloco", "grid", "3", "1", "out"],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=60,
+    done = _run_train_chunk(
+        tmp_path,
+        "echo 'Module gimwarp.env loaded'\n"
+        + ("echo 'Traceback: boom'\nexit 1\n" if fails else "")
+        + f"mkdir -p {run} && touch {run}/model_3.pt {run}/config.yaml {run}/run_info.json\n",
+        *("gimloco", "grid", "3", "1", "out"),
     )
     out = tmp_path / "out"
     if fails:
@@ -330,32 +333,18 @@ def test_train_chunk_resumes_from_the_newest_checkpoint(tmp_path):
     model_*.pt of the run's folder (the warm GPU machine's logs/), not the highest number; and
     TOTAL_MINUTES as --max-total-minutes."""
     import os
-    import subprocess
-    from pathlib import Path
 
-    script = Path(__file__).resolve().parents[1] / "scripts" / "train_chunk.sh"
-    stub = tmp_path / "bin" / "python"
-    stub.parent.mkdir()
     run = tmp_path / "logs/gimloco/gimloco_grid_s1_r2"
     run.mkdir(parents=True)
-    stub.write_text(f'#!/usr/bin/env bash\necho "$@" > {tmp_path}/args.txt\ntouch {run}/model_9.pt\n')
-    stub.chmod(0o755)
     for i, name in enumerate(("model_100.pt", "model_75.pt", "config.yaml", "run_info.json")):
         (run / name).touch()
         os.utime(run / name, (1_000_000 + i, 1_000_000 + i))  # model_75.pt written last
-    env = {
-        **os.environ,
-        "PATH": f"{stub.parent}{os.pathsep}{os.environ['PATH']}",
-        "RUN_SUFFIX": "_r2",
-        "TOTAL_MINUTES": "20",
-    }
-    done = subprocess.run(
-        ["bash", str(script), "gimloco", "grid", "3", "1", "out", "last"],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=60,
+    done = _run_train_chunk(
+        tmp_path,
+        f'echo "$@" > {tmp_path}/args.txt\ntouch {run}/model_9.pt\n',
+        *("gimloco", "grid", "3", "1", "out", "last"),
+        RUN_SUFFIX="_r2",
+        TOTAL_MINUTES="20",
     )
     assert done.returncode == 0, done.stderr
     args = (tmp_path / "args.txt").read_text().split()
@@ -369,31 +358,17 @@ def test_train_chunk_resumes_on_a_fresh_machine_from_the_carried_checkpoint(tmp_
     """RESUME_CHECKPOINT "last" where logs/ holds no checkpoint (a machine taken back, a later
     session): the one scripts/collect_chunk.sh kept in results/training/RUN/checkpoint/, which the
     call carries; with neither, the chunk fails before train.py starts, naming both places."""
-    import os
-    import subprocess
-    from pathlib import Path
-
-    script = Path(__file__).resolve().parents[1] / "scripts" / "train_chunk.sh"
-    stub = tmp_path / "bin" / "python"
-    stub.parent.mkdir()
     run = tmp_path / "logs/himloco/himloco_grid_s1_r3"
-    stub.write_text(
-        f'#!/usr/bin/env bash\necho "$@" > {tmp_path}/args.txt\nmkdir -p {run}\n'
-        f"touch {run}/model_51.pt {run}/config.yaml {run}/run_info.json\n"
-    )
-    stub.chmod(0o755)
     kept = tmp_path / "results/training/himloco_grid_s1_r3/checkpoint"
     kept.mkdir(parents=True)
     if carried:
         (kept / "model_50.pt").touch()
-    env = {**os.environ, "PATH": f"{stub.parent}{os.pathsep}{os.environ['PATH']}", "RUN_SUFFIX": "_r3"}
-    done = subprocess.run(
-        ["bash", str(script), "himloco", "grid", "3", "1", "out", "last"],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=60,
+    done = _run_train_chunk(
+        tmp_path,
+        f'echo "$@" > {tmp_path}/args.txt\nmkdir -p {run}\n'
+        f"touch {run}/model_51.pt {run}/config.yaml {run}/run_info.json\n",
+        *("himloco", "grid", "3", "1", "out", "last"),
+        RUN_SUFFIX="_r3",
     )
     if carried:
         assert done.returncode == 0, done.stderr
