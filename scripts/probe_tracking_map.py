@@ -35,6 +35,14 @@ MOVING = 0.2
 """m/s: a command faster than this is a walk (the split's steps); slower ones are stands and turns."""
 
 
+def _print_by_level(kinds, kind: np.ndarray, level: np.ndarray, levels: int, cell) -> None:
+    """A table with a row per terrain type and a column per level and over all: cell(env mask)."""
+    print(f"{'type':>13} " + " ".join(f"{lv:>11}" for lv in range(levels)) + f" {'all':>11}")
+    for k in kinds:
+        masks = [(kind == k) & (level == lv) for lv in range(levels)] + [kind == k]
+        print(f"{k:>13} " + " ".join(f"{cell(m):>11}" for m in masks))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--policy", required=True, help="model_<it>.pt or policy.onnx (gim.json beside it)")
@@ -100,7 +108,8 @@ def main() -> None:
             term_steps += going.double()
             clipped += (rew <= 0.0).double()
             outside += ((q < q_lo) | (q > q_hi)).any(dim=1).double()  # dof_pos_limits' steps
-            err = ((lin_t[:, :2] - cmd) ** 2).sum(dim=1)
+            v = lin_t[:, :2]
+            err = ((v - cmd) ** 2).sum(dim=1)
             score += torch.exp(-err / 0.25).double()
             falls += (done.bool() & ~extras["time_outs"].bool()).double()
             held = torch.where((cmd != prev).any(dim=1), 0, held + 1)
@@ -108,7 +117,6 @@ def main() -> None:
             norm = cmd.norm(dim=1)
             walk = (norm > MOVING) & (held >= settle)
             unit = cmd / norm.clamp_min(1e-6).unsqueeze(1)
-            v = lin_t[:, :2]
             v_along = (v * unit).sum(dim=1)
             v_across = v[:, 0] * unit[:, 1] - v[:, 1] * unit[:, 0]
             moving += walk.double()
@@ -123,13 +131,13 @@ def main() -> None:
         f"{time.perf_counter() - t0:.0f} s"
     )
     print("per-step linear tracking score (falls per robot and 20 s) by terrain type and level")
-    print(f"{'type':>13} " + " ".join(f"{lv:>11}" for lv in range(levels)) + f" {'all':>11}")
-    for k in kinds:
-        cells = []
-        for lv in [*range(levels), None]:
-            m = (kind == k) & ((level == lv) if lv is not None else True)
-            cells.append(f"{score[m].mean():.3f} ({falls[m].mean():.1f})" if m.any() else "-")
-        print(f"{k:>13} " + " ".join(f"{c:>11}" for c in cells))
+    _print_by_level(
+        kinds,
+        kind,
+        level,
+        levels,
+        lambda m: f"{score[m].mean():.3f} ({falls[m].mean():.1f})" if m.any() else "-",
+    )
     overall = " ".join(f"{score[level == lv].mean():>11.3f}" for lv in range(levels))
     print(f"{'all types':>13} {overall} {score.mean():>11.3f}")
     along, across, moving, speed_cmd = (x.cpu().numpy() for x in (along, across, moving, speed_cmd))
@@ -138,18 +146,14 @@ def main() -> None:
         f"over the steps with |cmd_xy| > {MOVING} m/s held >= {args.settle_s} s ({share:.0%} of all): speed "
         "along the command / commanded speed [RMS speed across it, m/s], by terrain type and level"
     )
-    print(f"{'type':>13} " + " ".join(f"{lv:>11}" for lv in range(levels)) + f" {'all':>11}")
-    for k in kinds:
-        cells = []
-        for lv in [*range(levels), None]:
-            m = (kind == k) & ((level == lv) if lv is not None else True)
-            steps = moving[m].sum()
-            if steps == 0:
-                cells.append("-")
-                continue
-            ratio, rms = along[m].sum() / speed_cmd[m].sum(), np.sqrt(across[m].sum() / steps)
-            cells.append(f"{ratio:.2f} [{rms:.2f}]")
-        print(f"{k:>13} " + " ".join(f"{c:>11}" for c in cells))
+
+    def split(m: np.ndarray) -> str:
+        steps = moving[m].sum()
+        if steps == 0:
+            return "-"
+        return f"{along[m].sum() / speed_cmd[m].sum():.2f} [{np.sqrt(across[m].sum() / steps):.2f}]"
+
+    _print_by_level(kinds, kind, level, levels, split)
 
     terms, term_steps, clipped, outside = (x.cpu().numpy() for x in (terms, term_steps, clipped, outside))
     groups = [range(0, 3), range(3, 7), range(7, levels)]
