@@ -297,11 +297,10 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
             self.estimator_target,
         )
         if self.command_curriculum_on:  # before the finished episodes' sums are cleared
-            lin = rewards.REWARD_TERMS.index("tracking_lin_vel")
             curriculum.sample_reset_step_score(
                 self.max_episode_length,
-                lin,
-                1.0 / (float(self.reward_scales_np[lin]) * self.max_episode_length),
+                rewards.REWARD_TERMS.index("tracking_lin_vel"),
+                self.command_score_scale,
                 self.step_count,
                 self.done,
                 self.episode_sums,

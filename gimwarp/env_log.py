@@ -182,7 +182,7 @@ class EnvLogMixin:
             log["Episode/finished"] = counts[0].clone()
             if self.command_curriculum_on:
                 finished = counts[0] > 0
-                score = sums[lin] / float(scales[lin]) / self.max_episode_length / episodes
+                score = sums[lin] * self.command_score_scale / episodes
                 # the number the command curriculum compares with commands.curriculum_threshold (NaN
                 # when no episode ended: the curriculum then reads 0 and does not widen)
                 nan = torch.full_like(score, float("nan"))

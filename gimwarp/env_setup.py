@@ -259,6 +259,13 @@ class EnvSetupMixin:
             cfg.commands.curriculum and not cfg.eval_mode and self.reward_scales_np[lin] != 0.0
         )
         """The command curriculum runs (its score is the linear tracking reward's: none without it)."""
+        self.command_score_scale = (
+            1.0 / (float(self.reward_scales_np[lin]) * self.max_episode_length)
+            if self.command_curriculum_on
+            else 0.0
+        )
+        """An episode's linear tracking sum to the command curriculum's score: over its maximum for
+        the full episode length (so that falling early counts against it)."""
         self.reward = z(n, dtype=float)
         self.episode_sums = z((n, rewards.NUM_TERMS), dtype=float)
         self.log_sums = z(rewards.NUM_TERMS, dtype=float)
