@@ -151,8 +151,11 @@ def format_table(report: dict) -> str:
         for t, rec in s["terrains"].items()
     )
     if "columns" in s:  # merged from reports evaluated apart: each column's own card and commit
+        seed_each = s["seed"] == "per column"
         where = "; ".join(
-            f"{lab}: {c['card']}, commit {str(c['commit'])[:7]}" for lab, c in s["columns"].items()
+            f"{lab}: {c['card']}, commit {str(c['commit'])[:7]}"
+            + (f", seed {c.get('seed')}" if seed_each else "")
+            for lab, c in s["columns"].items()
         )
         where = f"num_envs {s['num_envs']}, seed {s['seed']}; {where}"
     else:
@@ -218,25 +221,36 @@ PROTOCOL_KEYS = (
 commit and date of each column may differ)."""
 
 
-def merge_reports(reports: list[dict], labels: list[str] | None = None) -> dict:
+SEED_KEYS = ("seed", "grid_seeds")
+"""The protocol's random draws (robots, commands, spawn points, terrain noise): with
+seeds_may_differ, the columns may differ in these alone, and each column keeps its own."""
+
+
+def merge_reports(
+    reports: list[dict], labels: list[str] | None = None, seeds_may_differ: bool = False
+) -> dict:
     """One Table I of several gimwarp.evaluate reports, their columns side by side in order.
 
     The reports must share the protocol (PROTOCOL_KEYS): the same trials, terrains, ranges and
     seeds, so that each column saw the same robots, commands and spawn points. Each column keeps
     the card and commit of its own report. labels renames the columns (one per column over all
-    reports); the merged labels must be unique.
+    reports); the merged labels must be unique. seeds_may_differ also admits reports that differ
+    in SEED_KEYS only (one policy at several evaluation seeds: how far the columns move by the
+    evaluation's own draws); each column then keeps its seed.
     """
     if not reports:
         raise ValueError("--reports is empty: allowed one or more table1.json reports")
+    keys = [k for k in PROTOCOL_KEYS if not (seeds_may_differ and k in SEED_KEYS)]
     first = reports[0]["settings"]
     for i, report in enumerate(reports[1:], start=2):
         s = report["settings"]
-        differ = [k for k in PROTOCOL_KEYS if s.get(k) != first.get(k)]
+        differ = [k for k in keys if s.get(k) != first.get(k)]
         if differ:
             shown = ", ".join(f"{k} {s.get(k)!r} (first: {first.get(k)!r})" for k in differ)
+            hint = "" if seeds_may_differ else " (or in all but the seeds, with --seeds-may-differ)"
             raise ValueError(
                 f"--reports: report {i} was evaluated under another protocol than the first: {shown}; "
-                "allowed only reports that agree in " + ", ".join(PROTOCOL_KEYS)
+                "allowed only reports that agree in " + ", ".join(keys) + hint
             )
     old = [(i, label) for i, r in enumerate(reports) for label in r["settings"]["labels"]]
     new = list(labels) if labels else [label for _, label in old]
@@ -254,13 +268,20 @@ def merge_reports(reports: list[dict], labels: list[str] | None = None) -> dict:
         for label, checkpoint in zip(s["labels"], s["checkpoints"], strict=True):
             checkpoints.append(checkpoint)
             own = s.get("columns", {}).get(label)  # a merged report's columns keep theirs
-            columns[rename[(i, label)]] = own or {
-                "card": s["card"],
-                "commit": s["commit"],
-                "date": s.get("date"),
-            }
+            columns[rename[(i, label)]] = (
+                {"seed": s.get("seed"), **own}
+                if own
+                else {
+                    "card": s["card"],
+                    "commit": s["commit"],
+                    "date": s.get("date"),
+                    "seed": s.get("seed"),
+                }
+            )
         results += [{**c, "label": rename[(i, c["label"])]} for c in report["results"]]
     settings = {k: first[k] for k in PROTOCOL_KEYS if k in first}
+    if any(r["settings"].get(k) != first.get(k) for r in reports for k in SEED_KEYS):
+        settings.update({k: "per column" for k in SEED_KEYS})
     one = {k: {c[k] for c in columns.values()} for k in ("card", "commit")}
     settings.update(
         labels=new,
@@ -290,6 +311,9 @@ class MergeArgs:
     """Column labels, one per column over all reports in order; None: the reports' own."""
     out_dir: str = "results/table1_merged"
     """Folder of the merged table1.json, table1.csv and table1.txt."""
+    seeds_may_differ: bool = False
+    """Also admit reports that differ in the evaluation seed alone (one policy at several seeds:
+    the spread its own draws make); each column keeps its seed."""
 
 
 def publish(report: dict, out_dir: str) -> dict:
@@ -303,7 +327,11 @@ def publish(report: dict, out_dir: str) -> dict:
 
 
 def main(args: MergeArgs) -> dict:
-    report = merge_reports([read_report(p) for p in args.reports], list(args.labels) if args.labels else None)
+    report = merge_reports(
+        [read_report(p) for p in args.reports],
+        list(args.labels) if args.labels else None,
+        seeds_may_differ=args.seeds_may_differ,
+    )
     return publish(report, args.out_dir)
 
 

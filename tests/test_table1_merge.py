@@ -107,6 +107,31 @@ def test_another_protocol_is_refused_naming_the_setting(change, key):
         table1.merge_reports([])
 
 
+def test_seeds_may_differ_admits_other_evaluation_seeds_alone_and_keeps_each_columns_seed():
+    one, two = _report(["gimloco"], seed=1), _report(["gimloco"], seed=2, base=1.5)
+    refused = r"seed 2 \(first: 1\), grid_seeds \[2\] \(first: \[1\]\).*--seeds-may-differ"
+    with pytest.raises(ValueError, match=refused):
+        table1.merge_reports([one, two], ["seed 1", "seed 2"])
+    merged = table1.merge_reports([one, two], ["seed 1", "seed 2"], seeds_may_differ=True)
+    s = merged["settings"]
+    assert s["seed"] == s["grid_seeds"] == "per column"
+    assert (s["columns"]["seed 1"]["seed"], s["columns"]["seed 2"]["seed"]) == (1, 2)
+    assert s["card"] == "CPU" and s["commit"] == "a" * 40
+    text = table1.format_table(merged)
+    assert "seed 1: CPU, commit aaaaaaa, seed 1; seed 2: CPU, commit aaaaaaa, seed 2" in text
+    slopes_linear = next(line for line in text.splitlines() if line.startswith("Slopes"))
+    assert slopes_linear.split()[-4:] == ["1.000", "(25%)", "1.500", "(25%)"]
+    # the seeds only: another setting is still refused, and it is named
+    with pytest.raises(ValueError, match=r"protocol than the first: steps 250 \(first: 500\)"):
+        table1.merge_reports([one, _report(["b"], seed=2, steps=250)], seeds_may_differ=True)
+    # one seed throughout stays one seed, and the footer does not repeat it per column
+    same = table1.merge_reports([one, _report(["b"])], seeds_may_differ=True)
+    assert same["settings"]["seed"] == 1 and "commit aaaaaaa, seed" not in table1.format_table(same)
+    # a merged report merges again: its columns keep their seeds
+    again = table1.merge_reports([merged, _report(["c"], seed=3)], seeds_may_differ=True)
+    assert [c["seed"] for c in again["settings"]["columns"].values()] == [1, 2, 3]
+
+
 def test_cli_reads_folders_and_writes_the_merged_files(tmp_path, capsys):
     for name, report in (("A", _report(["gimloco"])), ("B", _report(["himloco"], commit="b" * 40))):
         (tmp_path / name).mkdir()
