@@ -44,6 +44,8 @@ class EnvSetupMixin:
         self.hfield.ncol = int(mjm.hfield_ncol[sc.hfield_id])
         self.hfield.size = wp.vec4(*mjm.hfield_size[sc.hfield_id])
         self.hfield.pos = wp.vec3(*mjm.geom_pos[sc.terrain_geom])
+        self.hfield_faults = wp.zeros(1, dtype=int)
+        """Faulty foot-terrain contacts rebuilt or switched off since the last log (the guard's count)."""
         self.foot_body = wp.array([mjm.body(b).id for b in go2.FOOT_BODIES], dtype=int)
         role = np.full(mjm.ngeom, -1, dtype=np.int32)
         for i, g in enumerate(go2.FOOT_GEOMS):
@@ -124,7 +126,11 @@ class EnvSetupMixin:
     def _install_hfield_collision(self):
         """MuJoCo Warp's contactfilter callback (end of collision) adds the feet's and legs'
         contacts with the terrain, computed by kernels/hfield_collision.py."""
-        terrain = self.scene.terrain_geom
+        # The callbacks hold what they use, not self: on self.m, a closure over self would make a
+        # reference cycle that keeps the env's device buffers alive after its last reference is
+        # dropped, until the garbage collector's next full pass (gimwarp.evaluate builds an env per
+        # Table I cell).
+        terrain, hfield = self.scene.terrain_geom, self.hfield
         self.hfield_guard_size = size = self._hfield_geom_sizes(self.project_collided)
         """(ngeom,) (radius, half-length) of the project-collided geoms, 0 for the others."""
         half = size.numpy()[:, 1]
@@ -133,14 +139,18 @@ class EnvSetupMixin:
         block_max = hfield_collision.block_max_heights(self.hfield)
 
         def collide(m, d):
-            hfield_collision.collide_hfield(m, d, self.hfield, block_max, terrain, spheres, capsules, size)
+            hfield_collision.collide_hfield(m, d, hfield, block_max, terrain, spheres, capsules, size)
 
         self.m.callback.contactfilter = collide
 
     def _install_hfield_guard(self):
         """MuJoCo Warp's contactfilter callback (end of collision, before the constraints) rebuilds
         the faulty foot and leg contacts with the terrain: kernels/hfield_contacts.py."""
-        terrain = self.scene.terrain_geom
+        terrain, hfield, faults = (
+            self.scene.terrain_geom,
+            self.hfield,
+            self.hfield_faults,
+        )  # not self: see above
         names = (*go2.FOOT_GEOMS, *go2.LEG_COLLISION_GEOMS)
         self.hfield_guard_size = guard_size = self._hfield_geom_sizes([self.mjm.geom(g).id for g in names])
         """(ngeom,) (radius, half-length) of the guarded geoms, 0 for the others."""
@@ -153,7 +163,7 @@ class EnvSetupMixin:
         def guard(m, d):
             c = d.contact
             hfield_contacts.correct_hfield_contacts(
-                self.hfield,
+                hfield,
                 terrain,
                 guard_size,
                 hfield_contacts.TOLERANCE,
@@ -169,7 +179,7 @@ class EnvSetupMixin:
                 c.type,
                 suspects,
                 nsuspect,
-                self.hfield_faults,
+                faults,
             )
 
         self.m.callback.contactfilter = guard
@@ -230,8 +240,6 @@ class EnvSetupMixin:
         self.time_out = z(n, dtype=int)
         self.terminated = z(n, dtype=int)
         self.counters = z(3, dtype=int)
-        self.hfield_faults = z(1, dtype=int)
-        """Faulty foot-terrain contacts rebuilt or switched off since the last log (the guard's count)."""
         self.capacity_peak = z(2, dtype=int)
         # curriculum
         sc = self.scene

@@ -128,6 +128,26 @@ def test_deterministic_for_a_seed(device):
     assert not torch.equal(a, c)
 
 
+@pytest.mark.parametrize("collision", ["project", "guard"])
+def test_an_env_is_freed_with_its_last_reference(device, collision):
+    """No reference cycle holds an env (a contact callback on its model closed over it once): its
+    device buffers go when the caller drops it, not at the garbage collector's next full pass, so
+    gimwarp.evaluate's env per Table I cell does not pile up on a GPU."""
+    import gc
+    import weakref
+
+    sim = {"sim.project_hfield_collision": collision == "project", "sim.guard_hfield_contacts": True}
+    env = Go2Env(small_cfg(2, **sim), device=device)
+    env.step(torch.zeros((2, 12), device=env.device))
+    gone = weakref.ref(env)
+    gc.disable()  # so that only reference counting can free it
+    try:
+        del env
+        assert gone() is None
+    finally:
+        gc.enable()
+
+
 def test_diverged_state_resets_only_that_env_and_is_counted(device):
     env = Go2Env(small_cfg(4, **{"init.random_episode_start": False}), device=device)
     zero = torch.zeros((4, 12), device=env.device)
