@@ -10,8 +10,8 @@
 # into OUT_DIR/checks/; training then replays PPO's minibatch step as a CUDA graph with TF32 matmuls
 # only if that test passed (OUT_DIR/checks/graph.txt says which). CHECKS=0 goes straight to training
 # with the graph on if logs/graph_ok exists from an earlier call (the warm machine's disk).
-# ONLY=NAME,NAME runs those checks alone (startup, gpu_tests, kl, bench, bench_learning, render,
-# bench_guard).
+# ONLY=NAME,NAME runs those checks alone (startup, gpu_tests, gpu_eval, kl, bench, bench_learning,
+# render, bench_guard).
 # Training: scripts/train_chunk.sh into OUT_DIR/train (RUN_SUFFIX, and TOTAL_MINUTES for a run's
 # budget across calls, as exported by the caller).
 set -u
@@ -33,6 +33,9 @@ if [ "$checks" = 1 ]; then
   TAIL=2 check startup 240 python -m gimwarp.bench --device cuda --no-throughput \
     --json-out "$out/checks/startup.json"
   check gpu_tests 150 python -m pytest -q -rA -p no:cacheprovider gpu_tests/test_ppo_cuda.py
+  # gimwarp.evaluate on CUDA (a short rollout against the CPU's; an env per cell freed with it):
+  # the check before a 4096-trial Table I there
+  check gpu_eval 150 python -m pytest -q -rA -p no:cacheprovider gpu_tests/test_evaluate_cuda.py
   # the graph replay goes into training if its own test passed (-rA lists each test's outcome;
   # nothing when ONLY skips the check)
   if grep -q "^PASSED gpu_tests/test_ppo_cuda.py::test_graph_replayed_update_matches_the_eager_one" \
