@@ -136,7 +136,7 @@ class EnvSetupMixin:
         half = size.numpy()[:, 1]
         spheres = wp.array([g for g in self.project_collided if half[g] == 0.0], dtype=int)
         capsules = wp.array([g for g in self.project_collided if half[g] > 0.0], dtype=int)
-        block_max = hfield_collision.block_max_heights(self.hfield)
+        block_max = hfield_collision.block_max_heights(hfield)
 
         def collide(m, d):
             hfield_collision.collide_hfield(m, d, hfield, block_max, terrain, spheres, capsules, size)
@@ -146,11 +146,8 @@ class EnvSetupMixin:
     def _install_hfield_guard(self):
         """MuJoCo Warp's contactfilter callback (end of collision, before the constraints) rebuilds
         the faulty foot and leg contacts with the terrain: kernels/hfield_contacts.py."""
-        terrain, hfield, faults = (
-            self.scene.terrain_geom,
-            self.hfield,
-            self.hfield_faults,
-        )  # not self: see above
+        # not self, for the reason _install_hfield_collision gives
+        terrain, hfield, faults = self.scene.terrain_geom, self.hfield, self.hfield_faults
         names = (*go2.FOOT_GEOMS, *go2.LEG_COLLISION_GEOMS)
         self.hfield_guard_size = guard_size = self._hfield_geom_sizes([self.mjm.geom(g).id for g in names])
         """(ngeom,) (radius, half-length) of the guarded geoms, 0 for the others."""

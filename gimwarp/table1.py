@@ -267,17 +267,13 @@ def merge_reports(
         s = report["settings"]
         for label, checkpoint in zip(s["labels"], s["checkpoints"], strict=True):
             checkpoints.append(checkpoint)
-            own = s.get("columns", {}).get(label)  # a merged report's columns keep theirs
-            columns[rename[(i, label)]] = (
-                {"seed": s.get("seed"), **own}
-                if own
-                else {
-                    "card": s["card"],
-                    "commit": s["commit"],
-                    "date": s.get("date"),
-                    "seed": s.get("seed"),
-                }
-            )
+            # a merged report's columns keep theirs (those merged before seeds were kept get the report's)
+            own = s.get("columns", {}).get(label) or {
+                "card": s["card"],
+                "commit": s["commit"],
+                "date": s.get("date"),
+            }
+            columns[rename[(i, label)]] = {"seed": s.get("seed"), **own}
         results += [{**c, "label": rename[(i, c["label"])]} for c in report["results"]]
     settings = {k: first[k] for k in PROTOCOL_KEYS if k in first}
     if any(r["settings"].get(k) != first.get(k) for r in reports for k in SEED_KEYS):
