@@ -325,17 +325,47 @@ def _startup_subprocess(
         "import warp as wp; wp.config.quiet = True\n"
         "from gimwarp.bench import env_config\n"
         "from gimwarp.env import Go2Env\n"
+        "imports = time.perf_counter() - t0\n"
         f"cfg = env_config({num_envs}, {terrain!r}, compile_workers={compile_workers!r})\n"
         f"env = Go2Env(cfg, device={device!r})\n"
         "t1 = time.perf_counter(); env.compile(); wp.synchronize_device(env.wp_device)\n"
         "t2 = time.perf_counter()\n"
-        "print('STARTUP' + json.dumps({**env.startup_seconds, 'total': t2 - t0, 'first_step': t2 - t1}))\n"
+        "slowest = sorted(env.compile_seconds.items(), key=lambda kv: -kv[1])[:5]\n"
+        "print('STARTUP' + json.dumps({**env.startup_seconds, 'imports': imports, 'total': t2 - t0,\n"
+        "    'first_step': t2 - t1, 'slowest_modules': slowest}))\n"
     )
     # Warp's kernel cache and the CUDA driver's JIT cache (PTX compiled for the card) both in `cache`
     env = {**os.environ, "WARP_CACHE_PATH": cache, "CUDA_CACHE_PATH": os.path.join(cache, "cuda")}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     line = next(x for x in out.stdout.splitlines() if x.startswith("STARTUP"))
     return json.loads(line[len("STARTUP") :])
+
+
+def _startup_line(name: str, num_envs: int, s: dict, workers: int | None) -> str:
+    """One start-up's phases, summing to its total (the rest: Go2Env's own host work), and the
+    parallel compile's slowest modules."""
+    phases = [
+        ("imports", s.get("imports", 0.0)),
+        ("device", s.get("device", 0.0)),
+        ("terrain", s["terrain"]),
+        ("scene", s.get("scene", 0.0)),
+        ("model", s["model"]),
+        (
+            f"parallel compile ({s.get('precompile_modules', 0)} modules, workers {workers or 'default'})",
+            s.get("precompile", 0.0),
+        ),
+        ("first reset", s.get("first_reset", 0.0)),
+        ("first steps (JIT, capture)", s["first_step"]),
+    ]
+    rest = s["total"] - sum(t for _, t in phases)
+    line = (
+        f"start-up ({name} Warp and CUDA caches, num_envs {num_envs}): {s['total']:.1f} s = "
+        + " + ".join(f"{label} {t:.1f} s" for label, t in phases)
+        + f" + rest {rest:.1f} s"
+    )
+    if any(t >= 0.05 for _, t in s.get("slowest_modules", [])):  # a warm cache loads in ms
+        line += "\n  slowest modules: " + ", ".join(f"{m} {t:.1f} s" for m, t in s["slowest_modules"])
+    return line
 
 
 def check(cfg: BenchConfig) -> wp.Device:
@@ -419,12 +449,7 @@ def main(cfg: BenchConfig) -> list[dict]:
             warm = _startup_subprocess(n, cfg.terrain, str(device), cache, cfg.compile_workers)
         result["startup"] = {"num_envs": n, "cold": cold, "warm": warm}
         for name, s in (("cold", cold), ("warm", warm)):
-            print(
-                f"start-up ({name} Warp and CUDA caches, num_envs {n}): {s['total']:.1f} s = imports + "
-                f"terrain {s['terrain']:.1f} s + model {s['model']:.1f} s + parallel compile "
-                f"{s.get('precompile', 0.0):.1f} s ({s.get('precompile_modules', 0)} modules, workers "
-                f"{cfg.compile_workers or 'default'}) + first steps (JIT, capture) {s['first_step']:.1f} s"
-            )
+            print(_startup_line(name, n, s, cfg.compile_workers))
     if cfg.json_out:
         with open(cfg.json_out, "w") as f:
             json.dump(result, f, indent=1)

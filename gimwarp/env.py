@@ -66,11 +66,16 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
         self.num_actions = 12
         self.log_interval = 24
         """Env steps between two extras["log"] entries (train.py sets it to the rollout length)."""
+        self.startup_seconds = {"device": time.perf_counter() - t0}
+        """Seconds of each start-up phase (gimwarp.bench prints them): the device and stream, terrain,
+        scene (MJCF and compile), model, precompile (with precompile_modules), first_reset, total."""
+        t1 = time.perf_counter()
         self.scene: Scene = build_scene(cfg)
+        self.startup_seconds["terrain"] = self.scene.terrain_seconds
+        self.startup_seconds["scene"] = time.perf_counter() - t1 - self.scene.terrain_seconds
         self.mjm = self.scene.mjm
         self.dt = cfg.sim.decimation * float(self.mjm.opt.timestep)
         self.max_episode_length = int(round(cfg.episode_length_s / self.dt))
-        self.startup_seconds = {"terrain": self.scene.terrain_seconds}
         with wp.ScopedDevice(self.wp_device):
             t1 = time.perf_counter()
             self._build_model()
@@ -85,13 +90,22 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
         self._steps_since_log = 0
         self._running_at_last_log = torch.zeros(rewards.NUM_TERMS, device=self.device)
         self.extras: dict = {}
+        self.compile_seconds: dict[str, float] = {}
+        """Each module's load in the parallel precompile, s (empty without it)."""
         self._precompile()
+        with wp.ScopedDevice(self.wp_device):
+            t1 = time.perf_counter()
+            self._run_model_kernels()
+            self.startup_seconds["model"] += time.perf_counter() - t1
+        t1 = time.perf_counter()
         self._first_reset()
+        self.startup_seconds["first_reset"] = time.perf_counter() - t1
         self.startup_seconds["total"] = time.perf_counter() - t0
 
     def _precompile(self):
-        """Compile every Warp module the first reset and step launch, in parallel (gimwarp.precompile):
-        a cold kernel cache otherwise compiles them one at a time at their first launches."""
+        """Compile every Warp module the model's kernels, the first reset and the step launch, in
+        parallel (gimwarp.precompile): a cold kernel cache otherwise compiles them one at a time at
+        their first launches."""
         workers = self.cfg.sim.compile_workers
         if workers is None:
             workers = (os.cpu_count() or 1) if self.wp_device.is_cuda else 1
@@ -101,7 +115,9 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
         snapshot = self.state_dict()
         try:
             with wp.ScopedDevice(self.wp_device):
-                entries = precompile.launched_modules(lambda: (self._first_reset(), self._step_device()))
+                entries = precompile.launched_modules(
+                    lambda: (self._run_model_kernels(), self._first_reset(), self._step_device())
+                )
         except Exception as err:
             # An optimisation only: say so, and let each module compile at its first launch.
             warnings.warn(f"parallel precompile skipped ({err!r})", stacklevel=3)
@@ -110,7 +126,7 @@ class Go2Env(EnvSetupMixin, EnvLogMixin, VecEnv):
             # The recording pass ran the host code and memcpy/memset calls on unchanged data.
             self.load_state_dict(snapshot)
         self.startup_seconds["precompile_modules"] = len(entries)
-        precompile.compile_modules(entries, workers)
+        self.compile_seconds = precompile.compile_modules(entries, workers)
         self.startup_seconds["precompile"] = time.perf_counter() - t0
 
     def _first_reset(self):

@@ -36,7 +36,10 @@ class EnvSetupMixin:
             or (mjm.geom_contype[terrain] & mjm.geom_conaffinity[mjm.geom(name).id])
         ]
         self.project_collided = colliding if cfg.sim.project_hfield_collision else []
-        self.m = self.put_physics_model()
+        self.m = self._put_model()
+        self._static_fills: list = []
+        """Launches filling static arrays the step reads (callbacks' inputs): run with the model's
+        kernels by _run_model_kernels."""
         self.hfield = observations.HeightField()
         self.hfield.data = self.m.hfield_data
         self.hfield.adr = int(mjm.hfield_adr[sc.hfield_id])
@@ -65,22 +68,40 @@ class EnvSetupMixin:
         left out of MuJoCo Warp's collision (zero contype / conaffinity while put_model builds its
         pair filter), unless ``mujoco_warp_collision`` (all of MuJoCo Warp's collision: the raw
         ceiling of gimwarp.bench)."""
-        cfg, mjm, n = self.cfg, self.mjm, self.num_envs
+        m = self._put_model(mujoco_warp_collision)
+        self._randomise_model(m)
+        return m
+
+    def _put_model(self, mujoco_warp_collision: bool = False):
+        """put_physics_model's host part: the model's arrays, no kernel run yet."""
+        mjm = self.mjm
         out = [] if mujoco_warp_collision else self.project_collided
         saved = mjm.geom_contype[out].copy(), mjm.geom_conaffinity[out].copy()
         mjm.geom_contype[out], mjm.geom_conaffinity[out] = 0, 0
         try:
-            m = mjw.put_model(mjm, batch_sizes={"geom_friction": n, "body_mass": n, "body_ipos": n})
+            m = mjw.put_model(
+                mjm,
+                batch_sizes={
+                    "geom_friction": self.num_envs,
+                    "body_mass": self.num_envs,
+                    "body_ipos": self.num_envs,
+                },
+            )
         finally:
             mjm.geom_contype[out], mjm.geom_conaffinity[out] = saved
         # Printing stays on only for the shared contact buffer running full (a sizing problem of the
         # whole run). A few Newton iterations are a deliberate budget (go2.xml), and per-world
         # overflows are detected, reset and counted by the termination kernel instead.
         m.opt.warn_overflow = int(mjw.OverflowType.BROADPHASE | mjw.OverflowType.NARROWPHASE)
+        return m
+
+    def _randomise_model(self, m):
+        """put_physics_model's kernels: the domain randomisation of cfg.seed, then set_const."""
+        mjm = self.mjm
         robot_geoms = np.array([g for g in range(mjm.ngeom) if mjm.geom_bodyid[g] != 0], dtype=np.int32)
-        dr = cfg.domain_rand
+        dr = self.cfg.domain_rand
         randomisation.randomise_model(
-            cfg.seed,
+            self.cfg.seed,
             self.base_body,
             wp.array(robot_geoms, dtype=int),
             dr.friction,
@@ -93,7 +114,14 @@ class EnvSetupMixin:
             m.body_ipos,
         )
         mjw.set_const(m, self.d)  # subtree masses and inverse weights follow the new rows
-        return m
+
+    def _run_model_kernels(self):
+        """The kernels that finish self.m and the static arrays (_randomise_model, _static_fills).
+        Go2Env runs them after its parallel precompile, whose pool then compiles their modules
+        beside the step's: built one at a time before it, they took 28.7 s of a cold H100's start-up."""
+        self._randomise_model(self.m)
+        for fill in self._static_fills:
+            fill()
 
     def _hfield_geom_sizes(self, geoms) -> wp.array:
         """(ngeom,) (radius, half-length) of the named sphere / capsule geoms, 0 for the others;
@@ -136,7 +164,8 @@ class EnvSetupMixin:
         half = size.numpy()[:, 1]
         spheres = wp.array([g for g in self.project_collided if half[g] == 0.0], dtype=int)
         capsules = wp.array([g for g in self.project_collided if half[g] > 0.0], dtype=int)
-        block_max = hfield_collision.block_max_heights(hfield)
+        block_max = wp.empty(hfield_collision.block_max_shape(hfield), dtype=float)
+        self._static_fills.append(lambda: hfield_collision.block_max_heights(hfield, out=block_max))
 
         def collide(m, d):
             hfield_collision.collide_hfield(m, d, hfield, block_max, terrain, spheres, capsules, size)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 
@@ -71,14 +72,23 @@ def launched_modules(fn: Callable[[], object]) -> list[tuple[_wctx.Module, _wctx
     return list(seen.values())
 
 
-def compile_modules(entries: list[tuple], max_workers: int | None = None) -> None:
+def compile_modules(entries: list[tuple], max_workers: int | None = None) -> dict[str, float]:
     """Load (compile, or fetch from the kernel cache) every (module, device, block_dim) on a thread
-    pool. max_workers None: one per CPU core."""
+    pool. max_workers None: one per CPU core. Returns each module's load time in seconds (its
+    thread's wall clock, summed over its entries): the slowest bounds the pool's."""
     workers = max_workers or os.cpu_count() or 1
+
+    def load(module, device, block_dim) -> tuple[str, float]:
+        t0 = time.perf_counter()
+        module.load(device, block_dim)
+        return module.name, time.perf_counter() - t0
+
     if workers <= 1 or len(entries) <= 1:
-        for module, device, block_dim in entries:
-            module.load(device, block_dim)
+        timed = [load(*e) for e in entries]
     else:
         with ThreadPoolExecutor(max_workers=min(workers, len(entries))) as pool:
-            for future in [pool.submit(m.load, d, b) for m, d, b in entries]:
-                future.result()
+            timed = [f.result() for f in [pool.submit(load, *e) for e in entries]]
+    seconds: dict[str, float] = {}
+    for name, t in timed:
+        seconds[name] = seconds.get(name, 0.0) + t
+    return seconds

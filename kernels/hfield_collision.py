@@ -73,13 +73,22 @@ def _blocks_top(block_max: wp.array2d(dtype=float), rows: wp.vec2i, cols: wp.vec
     return top
 
 
-def block_max_heights(hfield: HeightField) -> wp.array:
+def block_max_shape(hfield: HeightField) -> tuple[int, int]:
+    """The (rows, cols) of blocks block_max_heights fills for this field."""
+    return (hfield.nrow - 2) // BLOCK_CELLS + 1, (hfield.ncol - 2) // BLOCK_CELLS + 1
+
+
+def block_max_heights(hfield: HeightField, out: wp.array | None = None) -> wp.array:
     """The field's highest sample (in its frame, as the prisms' tops) over each block of BLOCK_CELLS
     x BLOCK_CELLS cells, boundary samples included: block (i, j) covers cells i*B..(i+1)*B - 1 and
-    so samples i*B..(i+1)*B. Static terrain: build once and pass to collide_hfield.
+    so samples i*B..(i+1)*B. Static terrain: build once and pass to collide_hfield. out: an array of
+    block_max_shape(hfield) to fill (allocated before the kernel runs, as the env does), else a new one.
     """
-    shape = ((hfield.nrow - 2) // BLOCK_CELLS + 1, (hfield.ncol - 2) // BLOCK_CELLS + 1)
-    out = wp.empty(shape, dtype=float, device=hfield.data.device)
+    shape = block_max_shape(hfield)
+    if out is None:
+        out = wp.empty(shape, dtype=float, device=hfield.data.device)
+    elif tuple(out.shape) != shape:
+        raise ValueError(f"block_max_heights: out has shape {tuple(out.shape)}, the field's blocks {shape}")
     wp.launch(_fill_block_max, dim=shape, inputs=[hfield, BLOCK_CELLS], outputs=[out], device=out.device)
     return out
 

@@ -30,7 +30,7 @@ if [ "$checks" = 1 ]; then
     echo "== $name: $*" | tee -a "$out/checks/commands.txt"
     timeout "$limit" "$@" 2>&1 | grep -v '^Module' > "$out/checks/$name.txt"; tail -n "${TAIL:-4}" "$out/checks/$name.txt"
     tar -C "$out" -czf "$out/checks.tgz" checks; }  # after each: a call cut short still returns the rest
-  TAIL=2 check startup 240 python -m gimwarp.bench --device cuda --no-throughput \
+  TAIL=4 check startup 240 python -m gimwarp.bench --device cuda --no-throughput \
     --json-out "$out/checks/startup.json"
   check gpu_tests 150 python -m pytest -q -rA -p no:cacheprovider gpu_tests/test_ppo_cuda.py
   # gimwarp.evaluate on CUDA (a short rollout against the CPU's; an env per cell freed with it):

@@ -56,12 +56,17 @@ def test_startup_alone_builds_no_env_in_the_process(tmp_path, monkeypatch, capsy
     def fake_startup(n, terrain, device, cache, workers=None):
         calls.append((n, terrain, device, cache))
         return {
+            "imports": 0.5,
+            "device": 0.5,
             "terrain": 0.5,
+            "scene": 0.5,
             "model": 2.0,
-            "precompile": 3.0,
+            "precompile": 1.5,
             "precompile_modules": 7,
+            "first_reset": 0.25,
             "total": 9.0 - len(calls),
             "first_step": 0.25,
+            "slowest_modules": [["mod_a", 1.25], ["mod_b", 1.0]],
         }
 
     monkeypatch.setattr(bench, "_startup_subprocess", fake_startup)
@@ -74,8 +79,15 @@ def test_startup_alone_builds_no_env_in_the_process(tmp_path, monkeypatch, capsy
     startup = json.loads(out.read_text())["startup"]
     assert startup["cold"]["total"] == 8.0 and startup["warm"]["total"] == 7.0
     printed = capsys.readouterr().out
-    assert "start-up (cold Warp and CUDA caches, num_envs 8): 8.0 s" in printed
+    # every phase named, the rest the total's remainder (phases sum to 6.0 s here)
+    assert (
+        "start-up (cold Warp and CUDA caches, num_envs 8): 8.0 s = imports 0.5 s + device 0.5 s + "
+        "terrain 0.5 s + scene 0.5 s + model 2.0 s + parallel compile (7 modules, workers default) "
+        "1.5 s + first reset 0.2 s + first steps (JIT, capture) 0.2 s + rest 2.0 s\n"
+        "  slowest modules: mod_a 1.2 s, mod_b 1.0 s"
+    ) in printed
     assert "start-up (warm Warp and CUDA caches, num_envs 8): 7.0 s" in printed
+    assert "+ rest 1.0 s" in printed
 
 
 def test_machine_load_reads_the_gpu_clock_of_the_device(monkeypatch):

@@ -121,6 +121,13 @@ def test_block_max_heights_are_numpys():
     )
     assert got.shape == want.shape == (3, 4)
     np.testing.assert_array_equal(got, want)
+    # into an array allocated beforehand (the env's, made before its kernels compile)
+    assert hcol.block_max_shape(hf) == (3, 4)
+    out = wp.zeros((3, 4), dtype=float)
+    assert hcol.block_max_heights(hf, out=out) is out
+    np.testing.assert_array_equal(out.numpy(), want)
+    with pytest.raises(ValueError, match=r"out has shape \(4, 3\), the field's blocks \(3, 4\)"):
+        hcol.block_max_heights(hf, out=wp.zeros((4, 3), dtype=float))
 
 
 @pytest.mark.parametrize("capsule", [False, True])

@@ -49,7 +49,8 @@ def test_recording_runs_no_kernel_and_names_every_module(device):
     assert modules == {_add_one.module.name}  # both kernels live in this test module
     assert len(entries) == 1 and entries[0][1] == wp.get_device(device)
     assert wp.launch is not None and wp.capture_while.__module__.startswith("warp")  # restored
-    precompile.compile_modules(entries, max_workers=2)
+    seconds = precompile.compile_modules(entries, max_workers=2)
+    assert set(seconds) == modules and all(t >= 0.0 for t in seconds.values())
     wp.launch(_scale_any, dim=4, inputs=[y, 2.0], device=device)
     assert np.all(y.numpy() == 2.0)
 
@@ -114,10 +115,15 @@ def test_env_with_parallel_precompile_steps_like_a_lazily_compiled_one(device, m
     monkeypatch.undo()
     late = [name for phase, name in log.loads if phase == "after"]
     assert late == [], f"loaded after the parallel precompile: {sorted(set(late))}"
+    # The model's own kernels (randomisation, set_const, the heightfield's block tops) wait for the
+    # pool too, instead of compiling one at a time while the model is built.
+    early = [name for phase, name in log.loads if phase == "build"]
+    assert early == [], f"loaded before the parallel precompile: {sorted(set(early))}"
     precompiled = [name for phase, name in log.loads if phase == "precompile"]
-    # The watch saw the pool load: at most one load per recorded (module, device, block_dim), fewer
-    # where building the model had loaded a module already.
-    assert 0 < len(precompiled) <= eager.startup_seconds["precompile_modules"]
+    # The watch saw the pool load each recorded (module, device, block_dim) once.
+    assert len(precompiled) == eager.startup_seconds["precompile_modules"]
+    assert {"kernels.randomisation", "mujoco_warp._src.set_const"} <= set(precompiled)
+    assert set(eager.compile_seconds) == set(precompiled)  # each pool load timed
     lazy = Go2Env(replace(small_cfg(4), **{"sim.compile_workers": 1}), device=device)
     assert "precompile" not in lazy.startup_seconds
     assert torch.equal(_rollout(lazy), eager_rollout)
