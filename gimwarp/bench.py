@@ -345,16 +345,16 @@ def _startup_line(name: str, num_envs: int, s: dict, workers: int | None) -> str
     """One start-up's phases, summing to its total (the rest: Go2Env's own host work), and the
     parallel compile's slowest modules."""
     phases = [
-        ("imports", s.get("imports", 0.0)),
-        ("device", s.get("device", 0.0)),
+        ("imports", s["imports"]),
+        ("device", s["device"]),
         ("terrain", s["terrain"]),
-        ("scene", s.get("scene", 0.0)),
+        ("scene", s["scene"]),
         ("model", s["model"]),
         (
             f"parallel compile ({s.get('precompile_modules', 0)} modules, workers {workers or 'default'})",
             s.get("precompile", 0.0),
         ),
-        ("first reset", s.get("first_reset", 0.0)),
+        ("first reset", s["first_reset"]),
         ("first steps (JIT, capture)", s["first_step"]),
     ]
     rest = s["total"] - sum(t for _, t in phases)
@@ -363,7 +363,7 @@ def _startup_line(name: str, num_envs: int, s: dict, workers: int | None) -> str
         + " + ".join(f"{label} {t:.1f} s" for label, t in phases)
         + f" + rest {rest:.1f} s"
     )
-    if any(t >= 0.05 for _, t in s.get("slowest_modules", [])):  # a warm cache loads in ms
+    if any(t >= 0.05 for _, t in s["slowest_modules"]):  # a warm cache loads in ms
         line += "\n  slowest modules: " + ", ".join(f"{m} {t:.1f} s" for m, t in s["slowest_modules"])
     return line
 

@@ -74,19 +74,12 @@ class EnvSetupMixin:
 
     def _put_model(self, mujoco_warp_collision: bool = False):
         """put_physics_model's host part: the model's arrays, no kernel run yet."""
-        mjm = self.mjm
+        mjm, n = self.mjm, self.num_envs
         out = [] if mujoco_warp_collision else self.project_collided
         saved = mjm.geom_contype[out].copy(), mjm.geom_conaffinity[out].copy()
         mjm.geom_contype[out], mjm.geom_conaffinity[out] = 0, 0
         try:
-            m = mjw.put_model(
-                mjm,
-                batch_sizes={
-                    "geom_friction": self.num_envs,
-                    "body_mass": self.num_envs,
-                    "body_ipos": self.num_envs,
-                },
-            )
+            m = mjw.put_model(mjm, batch_sizes={"geom_friction": n, "body_mass": n, "body_ipos": n})
         finally:
             mjm.geom_contype[out], mjm.geom_conaffinity[out] = saved
         # Printing stays on only for the shared contact buffer running full (a sizing problem of the
