@@ -326,6 +326,7 @@ def _startup_subprocess(
         "from gimwarp.bench import env_config\n"
         "from gimwarp.env import Go2Env\n"
         "imports = time.perf_counter() - t0\n"
+        "import sys; sys.stderr.write('IMPORTS_DONE\\n'); sys.stderr.flush()\n"
         f"cfg = env_config({num_envs}, {terrain!r}, compile_workers={compile_workers!r})\n"
         f"env = Go2Env(cfg, device={device!r})\n"
         "t1 = time.perf_counter(); env.compile(); wp.synchronize_device(env.wp_device)\n"
@@ -336,9 +337,31 @@ def _startup_subprocess(
     )
     # Warp's kernel cache and the CUDA driver's JIT cache (PTX compiled for the card) both in `cache`
     env = {**os.environ, "WARP_CACHE_PATH": cache, "CUDA_CACHE_PATH": os.path.join(cache, "cuda")}
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    # -X importtime: each import's own time on stderr, read up to the marker (the imports phase)
+    out = subprocess.run(
+        [sys.executable, "-X", "importtime", "-c", code], env=env, capture_output=True, text=True, check=True
+    )
     line = next(x for x in out.stdout.splitlines() if x.startswith("STARTUP"))
-    return json.loads(line[len("STARTUP") :])
+    result = json.loads(line[len("STARTUP") :])
+    by_package = import_seconds_by_package(out.stderr.split("IMPORTS_DONE")[0])
+    result["imports_by_package"] = sorted(by_package.items(), key=lambda kv: -kv[1])[:6]
+    return result
+
+
+def import_seconds_by_package(report: str) -> dict[str, float]:
+    """`python -X importtime`'s report summed by top-level package: each module's own time (the
+    report's "self" column, microseconds) goes to the package its name starts with, so the packages
+    add up to the whole import time (the outermost lines' cumulative column). Other lines are skipped."""
+    seconds: dict[str, float] = {}
+    for row in report.splitlines():
+        if not row.startswith("import time:"):
+            continue
+        own, _, name = row[len("import time:") :].split("|", 2)
+        if not own.strip().isdigit():
+            continue  # the header
+        package = name.strip().split(".")[0]
+        seconds[package] = seconds.get(package, 0.0) + int(own) * 1e-6
+    return seconds
 
 
 def _startup_line(name: str, num_envs: int, s: dict, workers: int | None) -> str:
@@ -363,6 +386,8 @@ def _startup_line(name: str, num_envs: int, s: dict, workers: int | None) -> str
         + " + ".join(f"{label} {t:.1f} s" for label, t in phases)
         + f" + rest {rest:.1f} s"
     )
+    if s.get("imports_by_package"):
+        line += "\n  imports by package: " + ", ".join(f"{m} {t:.1f} s" for m, t in s["imports_by_package"])
     if any(t >= 0.05 for _, t in s["slowest_modules"]):  # a warm cache loads in ms
         line += "\n  slowest modules: " + ", ".join(f"{m} {t:.1f} s" for m, t in s["slowest_modules"])
     return line

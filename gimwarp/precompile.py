@@ -5,7 +5,8 @@ kernels from some 65 modules (most generated for the model: collision pairs, sol
 cold kernel cache makes the env's first step the bulk of start-up (110 s on an H100, 30 s on the
 2-core CPU). `launched_modules` runs the function once with every launch recorded instead of
 executed, which names every (module, device, block_dim) the real run will load; `compile_modules`
-then compiles them on a thread pool (NVRTC and Warp's CPU compiler run outside the GIL).
+then compiles them on a thread pool, largest first: Warp generates each module's code under one
+lock, and NVRTC or its CPU compiler then runs outside the GIL, in parallel.
 
 The recording pass executes everything except kernels: memcpy/memset calls (`wp.copy`, `zero_`)
 and host code still run on the unchanged data, so callers restore the state they care about
@@ -72,10 +73,33 @@ def launched_modules(fn: Callable[[], object]) -> list[tuple[_wctx.Module, _wctx
     return list(seen.values())
 
 
+def code_size(module: _wctx.Module, block_dim: int) -> int:
+    """Characters of Python source the module's build generates code from: its kernels and every
+    function they reach (Warp's module hasher walks that call graph; the hash is computed and kept
+    for the load anyway). A proxy for the native compile's cost, 0 where Warp's internals differ."""
+    try:
+        module.get_module_hash(block_dim)
+        hasher = module.hashers[block_dim]
+        funcs = [*hasher.unique_kernels.values(), *hasher.function_hashes]
+    except (AttributeError, KeyError, TypeError):
+        return 0
+    return sum(len(getattr(getattr(f, "adj", None), "source", None) or "") for f in funcs)
+
+
+def longest_first(entries: list[tuple]) -> list[tuple]:
+    """The entries by code_size, largest first (launch order among equals). The pool's wall time is
+    bounded by the module that ends last: in launch order MuJoCo Warp's heightfield CCD module, the
+    largest, was submitted 17th and ended the pool (46 of its 59 s on an H200, 16 workers)."""
+    sizes = [code_size(m, b) for m, _, b in entries]
+    order = sorted(range(len(entries)), key=lambda i: -sizes[i])
+    return [entries[i] for i in order]
+
+
 def compile_modules(entries: list[tuple], max_workers: int | None = None) -> dict[str, float]:
     """Load (compile, or fetch from the kernel cache) every (module, device, block_dim) on a thread
-    pool. max_workers None: one per CPU core. Returns each module's load time in seconds (its
-    thread's wall clock, summed over its entries): the slowest bounds the pool's."""
+    pool, largest first (longest_first). max_workers None: one per CPU core. Returns each module's
+    load time in seconds (its thread's wall clock, summed over its entries): the slowest bounds the
+    pool's."""
     workers = max_workers or os.cpu_count() or 1
 
     def load(module, device, block_dim) -> tuple[str, float]:
@@ -87,7 +111,7 @@ def compile_modules(entries: list[tuple], max_workers: int | None = None) -> dic
         timed = [load(*e) for e in entries]
     else:
         with ThreadPoolExecutor(max_workers=min(workers, len(entries))) as pool:
-            timed = [f.result() for f in [pool.submit(load, *e) for e in entries]]
+            timed = [f.result() for f in [pool.submit(load, *e) for e in longest_first(entries)]]
     seconds: dict[str, float] = {}
     for name, t in timed:
         seconds[name] = seconds.get(name, 0.0) + t

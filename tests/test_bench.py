@@ -67,6 +67,7 @@ def test_startup_alone_builds_no_env_in_the_process(tmp_path, monkeypatch, capsy
             "total": 9.0 - len(calls),
             "first_step": 0.25,
             "slowest_modules": [["mod_a", 1.25], ["mod_b", 1.0]],
+            "imports_by_package": [["torch", 0.375], ["warp", 0.125]],
         }
 
     monkeypatch.setattr(bench, "_startup_subprocess", fake_startup)
@@ -84,10 +85,32 @@ def test_startup_alone_builds_no_env_in_the_process(tmp_path, monkeypatch, capsy
         "start-up (cold Warp and CUDA caches, num_envs 8): 8.0 s = imports 0.5 s + device 0.5 s + "
         "terrain 0.5 s + scene 0.5 s + model 2.0 s + parallel compile (7 modules, workers default) "
         "1.5 s + first reset 0.2 s + first steps (JIT, capture) 0.2 s + rest 2.0 s\n"
+        "  imports by package: torch 0.4 s, warp 0.1 s\n"
         "  slowest modules: mod_a 1.2 s, mod_b 1.0 s"
     ) in printed
     assert "start-up (warm Warp and CUDA caches, num_envs 8): 7.0 s" in printed
     assert "+ rest 1.0 s" in printed
+
+
+def test_import_times_add_up_by_package():
+    """A real `python -X importtime` report: every module's own time goes to its top-level package,
+    and the packages add up to the outermost imports' cumulative times (the report's own total)."""
+    import subprocess
+    import sys
+
+    from gimwarp import bench
+
+    code = "import json, email.message, xml.dom.minidom"
+    report = subprocess.run(
+        [sys.executable, "-X", "importtime", "-c", code], capture_output=True, text=True, check=True
+    ).stderr
+    lines = report.splitlines()
+    rows = [r.split("|") for r in lines if r.startswith("import time:") and "cumulative" not in r]
+    outermost = [int(c) for _, c, name in rows if not name.startswith("  ")]  # one space: depth 0
+    by_package = bench.import_seconds_by_package(report + "\nunrelated line | 1 | x\n")
+    assert {"json", "email", "xml"} <= set(by_package)
+    # each column is rounded to whole microseconds on its own: up to 1 us apart per line
+    assert sum(by_package.values()) == pytest.approx(sum(outermost) * 1e-6, abs=len(rows) * 1e-6)
 
 
 def test_machine_load_reads_the_gpu_clock_of_the_device(monkeypatch):

@@ -1,6 +1,8 @@
 """gimwarp.precompile: the recording pass names the modules a function launches without running
 them, and an env built with parallel precompile steps exactly like one compiled lazily."""
 
+import inspect
+import textwrap
 from typing import Any
 
 import numpy as np
@@ -23,6 +25,44 @@ def _add_one(x: wp.array(dtype=float)):
 def _scale_any(x: wp.array(dtype=Any), s: float):
     i = wp.tid()
     x[i] = x[i] * x.dtype(s)
+
+
+@wp.func
+def _poly(x: float):
+    y = x * x + 1.0
+    y = y * x - 2.0
+    return y * y
+
+
+@wp.kernel(module="unique")
+def _calls_poly(x: wp.array(dtype=float)):
+    i = wp.tid()
+    x[i] = _poly(x[i]) + _poly(2.0 * x[i])
+
+
+@wp.kernel(module="unique")
+def _sets_one(x: wp.array(dtype=float)):
+    x[wp.tid()] = 1.0
+
+
+def _source_chars(fn) -> int:
+    return len(textwrap.dedent(inspect.getsource(fn)))
+
+
+def test_the_pool_takes_the_largest_module_first(device):
+    """code_size counts a module's kernels and the functions they call (each once); longest_first
+    orders by it, launch order kept among equals."""
+    big, small = _calls_poly.module, _sets_one.module
+    assert precompile.code_size(big, 256) == _source_chars(_calls_poly.func) + _source_chars(_poly.func)
+    assert precompile.code_size(small, 256) == _source_chars(_sets_one.func)
+    dev = wp.get_device(device)
+    entries = [(small, dev, 256), (big, dev, 256), (_add_one.module, dev, 256)]
+    sizes = [precompile.code_size(m, b) for m, _, b in entries]
+    assert sizes[1] > max(sizes[0], sizes[2])
+    ordered = precompile.longest_first(entries)
+    assert ordered[0] == entries[1]
+    assert ordered[1:] == sorted([entries[0], entries[2]], key=lambda e: -precompile.code_size(e[0], 256))
+    assert precompile.longest_first([entries[0], entries[0]]) == [entries[0], entries[0]]
 
 
 def test_recording_runs_no_kernel_and_names_every_module(device):
