@@ -50,8 +50,31 @@ if [[ ! -f $HOME/site/.ok || "$(cat $HOME/site/.ok)" != "$(cat "$_b/sha256")" ]]
     echo "activate: parts do not match (staged from another build?): stage again and repeat the recv calls" >&2; return 1
   fi
   rm -rf $HOME/site && mkdir -p $HOME/site && xz -T0 -dc $HOME/devstage/site.tar.xz | tar -x -C $HOME/site \
-    && cat "$_b/sha256" > $HOME/site/.ok && echo "activate: unpacked into $HOME/site"
+    || return 1
+  # The bytecode pip writes at install (stage.sh installs with --no-compile, on another Python):
+  # without it every process compiles these packages from source, and an image that sets
+  # PYTHONDONTWRITEBYTECODE never keeps the result. Compiled by the Python that runs the project.
+  # If the image's own torch has no bytecode either (an installer that skips it), all of it goes
+  # to one cache tree, PYTHONPYCACHEPREFIX (Python then reads no __pycache__ folder), with the
+  # image's packages the project imports.
+  _t=$(date +%s)
+  _torch=$(python -c "import importlib.util as u, os; print(os.path.dirname(u.find_spec('torch').origin))")
+  _dirs=($HOME/site)
+  if ! ls "$_torch"/__pycache__/*.pyc > /dev/null 2>&1; then
+    for _m in torch torchgen functorch sympy mpmath numpy networkx scipy PIL jinja2 markupsafe fsspec \
+        filelock triton yaml typing_extensions.py packaging; do
+      [ -e "$(dirname "$_torch")/$_m" ] && _dirs+=("$(dirname "$_torch")/$_m")
+    done
+    mkdir -p $HOME/pycache && echo "prefix" > $HOME/site/.pycache_prefix
+  fi
+  [ -f $HOME/site/.pycache_prefix ] && export PYTHONPYCACHEPREFIX=$HOME/pycache
+  python -m compileall -q -j 0 "${_dirs[@]}" > /dev/null 2>&1 || true
+  cat "$_b/sha256" > $HOME/site/.ok
+  echo "activate: unpacked into $HOME/site; bytecode of ${#_dirs[@]} folder(s) compiled in" \
+    "$(( $(date +%s) - _t )) s (PYTHONDONTWRITEBYTECODE=${PYTHONDONTWRITEBYTECODE:-unset};" \
+    "torch's own bytecode: $(ls "$_torch"/__pycache__/*.pyc 2>/dev/null | wc -l) files)"
 fi
+[ -f $HOME/site/.pycache_prefix ] && export PYTHONPYCACHEPREFIX=$HOME/pycache
 export PYTHONPATH=$HOME/site:$PWD${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
 ACT
 } > .devstage/b/activate.sh
