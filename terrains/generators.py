@@ -13,11 +13,14 @@ edge sample the grid keeps the higher (terrains/grid.py), so a seam can be a ste
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 
 from terrains.tile import Tile, cells_mesh, lattice_interp, lattice_mesh, quads_mesh
+
+if TYPE_CHECKING:
+    import trimesh
 
 
 def _lerp(a: float, b: float, d: float) -> float:
@@ -136,11 +139,11 @@ def flat(difficulty: float, size: tuple[float, float], rng: np.random.Generator,
     """Flat tile at z = 0."""
     hx, hy = size[0] / 2, size[1] / 2
     quad = np.array([[[-hx, -hy, 0.0], [hx, -hy, 0.0], [hx, hy, 0.0], [-hx, hy, 0.0]]])
-    return Tile(quads_mesh(quad), lambda x, y: np.zeros(np.broadcast(x, y).shape), 0.0, size)
+    return Tile(lambda: quads_mesh(quad), lambda x, y: np.zeros(np.broadcast(x, y).shape), 0.0, size)
 
 
 def _pyramid(size: tuple[float, float], slope: float, platform: float):
-    """Planar-faced pyramid of the given signed slope; returns (height fn, platform z, mesh)."""
+    """Planar-faced pyramid of the given signed slope; returns (height fn, platform z, mesh builder)."""
     hx, hy = size[0] / 2, size[1] / 2
     reach = min(hx, hy) - platform / 2  # horizontal run from tile edge to platform edge
     top = slope * reach
@@ -154,7 +157,7 @@ def _pyramid(size: tuple[float, float], slope: float, platform: float):
     i = np.array([[-ix, -iy, top], [ix, -iy, top], [ix, iy, top], [-ix, iy, top]], dtype=float)
     quads = [np.stack([o[k], o[(k + 1) % 4], i[(k + 1) % 4], i[k]]) for k in range(4)]
     quads.append(i)
-    return height, top, quads_mesh(np.stack(quads))
+    return height, top, lambda: quads_mesh(np.stack(quads))
 
 
 def slope_up(
@@ -204,7 +207,7 @@ def rough_slope(
     def height(x, y):
         return lattice_interp(x, y, xs[0], ys[0], step_x, z)
 
-    return Tile(lattice_mesh(xs, ys, z), height, float(top), size)
+    return Tile(lambda: lattice_mesh(xs, ys, z), height, float(top), size)
 
 
 def _cells_tile(size, xs_breaks, ys_breaks, height, origin_z) -> Tile:
@@ -213,7 +216,7 @@ def _cells_tile(size, xs_breaks, ys_breaks, height, origin_z) -> Tile:
     xs = np.unique(np.clip(np.round(np.concatenate([xs_breaks, [-hx, hx]]), 9), -hx, hx))
     ys = np.unique(np.clip(np.round(np.concatenate([ys_breaks, [-hy, hy]]), 9), -hy, hy))
     cx, cy = np.meshgrid((xs[1:] + xs[:-1]) / 2, (ys[1:] + ys[:-1]) / 2, indexing="ij")
-    return Tile(cells_mesh(xs, ys, height(cx, cy)), height, float(origin_z), size)
+    return Tile(lambda: cells_mesh(xs, ys, height(cx, cy)), height, float(origin_z), size)
 
 
 def _stairs(size, cfg: StairsConfig, step: float) -> Tile:
@@ -318,7 +321,7 @@ def mesh_tile(mesh: trimesh.Trimesh, size: tuple[float, float]) -> Tile:
     z0 = float(heights_down(mesh, np.zeros(1), np.zeros(1))[0])
     if not np.isfinite(z0):
         raise ValueError("mesh tile: the mesh has no surface above the tile centre (0, 0)")
-    return Tile(mesh, None, z0, size)
+    return Tile(lambda: mesh, None, z0, size)
 
 
 GENERATORS = {

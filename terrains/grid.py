@@ -17,12 +17,15 @@ import numbers
 import time
 import warnings
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 
 from terrains import generators as gen
 from terrains.tile import Tile, lattice_mesh
+
+if TYPE_CHECKING:  # imported by the mesh methods: building and sampling a grid needs no mesh
+    import trimesh
 
 TYPE_NAMES = (*gen.GENERATORS, "mesh")
 """Every tile type a grid may use, in type-index order."""
@@ -139,6 +142,8 @@ class TerrainGrid:
         xs, ys = self.sample_xy()
         m = lattice_mesh(ys, xs, self.heights.astype(np.float64))  # lattice axis 0 = y
         v = m.vertices[:, [1, 0, 2]]  # back to (x, y, z); swapping axes mirrors the winding
+        import trimesh
+
         return trimesh.Trimesh(v, m.faces[:, ::-1], process=False)
 
     @functools.cached_property
@@ -150,6 +155,8 @@ class TerrainGrid:
                 m = tile.mesh.copy()
                 m.apply_translation([self.origins[i, j, 0], self.origins[i, j, 1], 0.0])
                 parts.append(m)
+        import trimesh
+
         return trimesh.util.concatenate(parts)
 
     def tile_face_types(self) -> np.ndarray:

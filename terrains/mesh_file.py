@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import TYPE_CHECKING
 
-import trimesh
+if TYPE_CHECKING:  # imported when a file is loaded (terrains/__init__ imports this module)
+    import trimesh
 
 
 def load_mesh(path: str) -> trimesh.Trimesh:
     """Load a mesh file as one Trimesh (scenes are flattened), z up, metres."""
+    import trimesh
+
     loaded = trimesh.load(path, force="mesh", process=False)
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise ValueError(f"mesh file {path!r}: no triangles found")

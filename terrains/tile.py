@@ -7,11 +7,15 @@ what the grid samples (fast, exact), the mesh is what USD shows (and what a user
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
+
+if TYPE_CHECKING:  # trimesh is imported where a mesh is built: training samples heights alone
+    import trimesh
 
 HeightFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """h(x, y) -> z, vectorised over arrays of any (equal) shape, tile-local metres."""
@@ -25,14 +29,21 @@ _EDGE_EPS = 1e-7
 class Tile:
     """A generated tile."""
 
-    mesh: trimesh.Trimesh
-    """Top surface with vertical risers as real vertical faces, tile-local coordinates."""
+    make_mesh: Callable[[], trimesh.Trimesh]
+    """Builds `mesh`, on its first use (USD export, the authored mesh, a user mesh's ray casts).
+    Training samples `height` alone, so it never imports trimesh (1.1 s of a 6 s start-up's imports
+    on the 2-core CPU)."""
     height: HeightFn | None
     """Exact analytic surface height; None for a user mesh (sampled by casting rays down)."""
     origin_z: float
     """Height of the spawn platform at the tile centre (m)."""
     size: tuple[float, float]
     """Tile extent (size_x, size_y) in metres."""
+
+    @functools.cached_property
+    def mesh(self) -> trimesh.Trimesh:
+        """Top surface with vertical risers as real vertical faces, tile-local coordinates."""
+        return self.make_mesh()
 
     def sample(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Surface height at points (any shape), taking the upper side at a vertical edge.
@@ -104,6 +115,8 @@ def quads_mesh(quads: np.ndarray) -> trimesh.Trimesh:
     verts = quads.reshape(-1, 3)
     base = 4 * np.arange(n)[:, None]
     faces = np.concatenate([base + np.array([0, 1, 2]), base + np.array([0, 2, 3])], axis=0)
+    import trimesh
+
     return trimesh.Trimesh(verts, faces, process=False)
 
 
@@ -123,6 +136,8 @@ def lattice_mesh(xs: np.ndarray, ys: np.ndarray, z: np.ndarray) -> trimesh.Trime
     v00 = (i * ny + j).ravel()
     v10, v01, v11 = v00 + ny, v00 + 1, v00 + ny + 1
     faces = np.concatenate([np.stack([v00, v10, v11], -1), np.stack([v00, v11, v01], -1)])
+    import trimesh
+
     return trimesh.Trimesh(verts, faces, process=False)
 
 

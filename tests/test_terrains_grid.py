@@ -264,3 +264,26 @@ def test_full_default_grid_extent():
     r = np.rint((g.origins[..., 1] - g.y0) / res).astype(int)
     np.testing.assert_allclose(g.heights[r, c], g.origins[..., 2], atol=1e-5)
     assert np.abs(g.origins[..., 2]).max() > 1.0  # hardest stairs: 8 steps of 0.05 + 0.18 * 0.9 m
+
+
+def test_building_the_envs_terrain_imports_no_mesh_library():
+    """Training builds and samples the grid without a mesh: trimesh (with the scipy and networkx it
+    imports: 1.1 s of the start-up's 6 s of imports on the 2-core CPU) loads only when a tile's mesh
+    is asked for, which builds it once."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "import gimwarp.env\n"
+        "from terrains.grid import GridConfig, build_grid\n"
+        "g = build_grid(GridConfig(rows=2, border=1.0, resolution=0.1))\n"
+        "print('before', 'trimesh' in sys.modules)\n"
+        "tile = g.tiles[1][2]\n"
+        "mesh = tile.mesh\n"
+        "print('after', 'trimesh' in sys.modules, tile.mesh is mesh, len(mesh.faces) > 0)\n"
+    )
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=root)
+    assert "before False" in out.stdout and "after True True True" in out.stdout, out.stdout + out.stderr
