@@ -26,8 +26,9 @@ then be a second collision path beside the heightfield, and the height scan woul
 GPU cost is still to be measured (the foot sphere, r 0.022 m, spans 1-2 cells at 0.05 m).
 
 Build time of the default 10 x 20 grid of 8 m tiles with the 25 m border (same machine):
-0.19 s at 0.1 m, 0.51 s at 0.05 m, 2.2 s at 0.025 m. Tile meshes are built with the tiles (small);
-the concatenated grid mesh is built lazily (`TerrainGrid.authored_mesh`, for USD only).
+0.19 s at 0.1 m, 0.51 s at 0.05 m, 2.2 s at 0.025 m. Tile meshes are built on first use
+(`Tile.mesh`), and so is the concatenated grid mesh (`TerrainGrid.authored_mesh`, for USD): training
+samples the height functions alone and never imports trimesh.
 """
 
 from terrains.generators import (
