@@ -88,8 +88,9 @@ def code_size(module: _wctx.Module, block_dim: int) -> int:
 
 def longest_first(entries: list[tuple]) -> list[tuple]:
     """The entries by code_size, largest first (launch order among equals). The pool's wall time is
-    bounded by the module that ends last: in launch order MuJoCo Warp's heightfield CCD module, the
-    largest, was submitted 17th and ended the pool (46 of its 59 s on an H200, 16 workers)."""
+    that of the module that ends last: in launch order MuJoCo Warp's heightfield CCD module, the
+    second largest, was submitted 17th, and its load alone took 46 of the pool's 59 s (an H200, 16
+    workers)."""
     sizes = [code_size(m, b) for m, _, b in entries]
     order = sorted(range(len(entries)), key=lambda i: -sizes[i])
     return [entries[i] for i in order]
