@@ -1,0 +1,111 @@
+"""How fast each policy walks for a commanded speed, and what its estimator reads, on a Table I cell.
+
+Table I's linear [-2, 2] m/s range asks for up to twice the 1 m/s forward command the grid runs
+trained on. This rolls each checkpoint out on one cell (gimwarp.evaluate's env and protocol:
+standstill start, a new command every 25 steps, a trial counted until its first fall) and bins the
+counted steps by the commanded planar speed |cmd_xy|: the base's speed along the command one step
+later (mean), its speed across it (RMS), and for the estimator variants the estimator's velocity
+along the command at the step before (v_hat, in m/s: the regression target is the next step's base
+velocity x lin_vel_scale), with its RMS error against that next step's velocity:
+
+    python scripts/probe_command_speed.py --checkpoints A.pt B.pt --device cpu --num-envs 128
+"""
+
+import dataclasses
+
+import numpy as np
+import torch
+import tyro
+import warp as wp
+
+from gimwarp.env import Go2Env
+from gimwarp.evaluate import RANGES, TERRAINS, alive_mask, eval_env_config
+from gimwarp.export import load_actor
+
+
+@dataclasses.dataclass
+class Args:
+    checkpoints: tuple[str, ...]
+    """model_<it>.pt files written by train.py (any variant; v_hat only for those with an estimator)."""
+    terrain: str = "slopes"
+    """Table I terrain (gimwarp.evaluate's TERRAINS)."""
+    command_range: str = "linear"
+    """Table I command range (gimwarp.evaluate's RANGES)."""
+    num_envs: int = 128
+    """Trials (one env each)."""
+    steps: int = 500
+    """Policy steps per trial (Table I's 500)."""
+    difficulty: float = 0.5
+    """Terrain difficulty (Table I's 0.5)."""
+    seed: int = 1
+    """Seed of the commands, the robots' randomisation and the terrain layout."""
+    device: str = "cpu"
+    """Warp / torch device."""
+    bin_edges: tuple[float, ...] = (0.0, 0.5, 1.0, 1.5, 2.0, 2.9)
+    """Edges of the commanded planar speed's bins (m/s; the linear range's corners reach 2.83)."""
+
+
+def roll(path: str, args: Args) -> dict[str, np.ndarray]:
+    actor, cfg, _ = load_actor(path)
+    env_cfg = eval_env_config(
+        cfg.env, args.terrain, RANGES[args.command_range], num_envs=args.num_envs, steps=args.steps,
+        difficulty=args.difficulty, seed=args.seed, cols=4,
+    )  # fmt: skip
+    env = Go2Env(env_cfg, device=args.device)
+    actor.to(env.device)
+    cmd_t, lin_t = wp.to_torch(env.command), wp.to_torch(env.base_lin_vel)
+    scale = cfg.env.observations.lin_vel_scale
+    has_estimator = hasattr(actor, "estimate")
+    rows = {k: [] for k in ("cmd", "vel", "vhat", "terminated")}
+    env.log_interval = 1 << 30
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(args.steps):
+            rows["cmd"].append(cmd_t[:, :2].clone())
+            if has_estimator:
+                rows["vhat"].append(actor.estimate(obs)[0][:, :2] / scale)
+            else:
+                rows["vhat"].append(torch.full_like(cmd_t[:, :2], float("nan")))
+            obs, _, done, extras = env.step(actor(obs))
+            rows["vel"].append(lin_t[:, :2].clone())
+            rows["terminated"].append(done.bool() & ~extras["time_outs"].bool())
+    out = {k: torch.stack(v).cpu() for k, v in rows.items()}
+    alive = alive_mask(out.pop("terminated"))
+    return {k: v[alive].numpy() for k, v in out.items()}
+
+
+def main(args: Args) -> None:
+    if args.terrain not in TERRAINS:
+        raise ValueError(f"--terrain {args.terrain!r} is invalid: allowed {list(TERRAINS)}")
+    if args.command_range not in RANGES:
+        raise ValueError(f"--command-range {args.command_range!r} is invalid: allowed {list(RANGES)}")
+    edges = np.asarray(args.bin_edges)
+    print(
+        f"{args.terrain}, {args.command_range}: {args.num_envs} trials x {args.steps} steps, difficulty "
+        f"{args.difficulty}, seed {args.seed}, device {args.device}; per bin of |cmd_xy|: counted steps, "
+        "speed along the command (mean), across it (RMS), v_hat along it (mean), v_hat's RMS error (m/s)"
+    )
+    for path in args.checkpoints:
+        r = roll(path, args)
+        speed = np.linalg.norm(r["cmd"], axis=-1)
+        unit = r["cmd"] / np.maximum(speed, 1e-6)[:, None]
+        along = (r["vel"] * unit).sum(-1)
+        across = r["vel"][:, 1] * unit[:, 0] - r["vel"][:, 0] * unit[:, 1]
+        vhat_along = (r["vhat"] * unit).sum(-1)
+        vhat_err = np.linalg.norm(r["vhat"] - r["vel"], axis=-1)
+        print(path)
+        print(f"  {'|cmd| (m/s)':>12} {'steps':>7} {'along':>7} {'across':>7} {'v_hat':>7} {'error':>7}")
+        which = np.digitize(speed, edges)
+        for b in range(1, len(edges)):
+            m = which == b
+            if not m.any():
+                continue
+            print(
+                f"  [{edges[b - 1]:.1f}, {edges[b]:.1f}) {int(m.sum()):>7} {along[m].mean():>7.3f} "
+                f"{np.sqrt((across[m] ** 2).mean()):>7.3f} {vhat_along[m].mean():>7.3f} "
+                f"{np.sqrt((vhat_err[m] ** 2).mean()):>7.3f}"
+            )
+
+
+if __name__ == "__main__":
+    main(tyro.cli(Args))
