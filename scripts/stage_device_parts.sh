@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The shared stage.sh splits the GPU machine's packages in two halves of 46 MB; with results/ in
-# the tracked tree (30 MB and growing) a half no longer fits the 64 MiB a device call carries. This
-# re-splits the same archive (stage.sh must have run) in N parts (default 3, 31 MB each):
+# the tracked tree (34 MB and growing) a half no longer fits the 64 MiB a device call carries. This
+# re-splits the same archive (stage.sh must have run), with Warp's CPU compiler added, in N parts
+# (6 since session 26: 22 MB each, so that the tree, the last part and a checkpoint fit one call):
 #     bash scripts/stage_device_parts.sh [N]    # writes .devstage/p0 .. p(N-2) and .devstage/b
 # Then, on the device, back to back (a machine stays warm only ~30 s after a call):
 #     calls 1 .. N-1: carry [".devstage/pK"]  command: bash .devstage/pK/recv.sh
@@ -15,8 +16,24 @@ cd "$root"
 key=$(sha256sum scripts/requirements-device.txt | cut -c1-16)
 archive=${XDG_CACHE_HOME:-$HOME/.cache}/gimwarp-devstage/$key/site.tar.xz
 [[ -s $archive ]] || { echo "no $archive: run GIMWARP_DEVICE_REQS=scripts/requirements-device.txt bash ../shared/device/stage.sh first" >&2; exit 1; }
+# stage.sh leaves out Warp's CPU compiler (warp/bin/warp-clang.so); the CUDA-vs-CPU checks in
+# gpu_tests/ need it. warp-lang's wheel is not tied to a Python version, so this machine's copy is the
+# device's: packed apart once, as a second xz stream after the site's (activate.sh reads both: tar -i).
+clang=$(dirname "$archive")/warp-clang.tar.xz
+if [[ ! -s $clang ]]; then
+  py=python3; [ -x .venv/bin/python ] && py=.venv/bin/python
+  want=$(sed -n 's/^warp-lang==//p' scripts/requirements-device.txt)
+  have=$($py -c "import warp; print(warp.config.version)")
+  [ "$want" = "$have" ] || { echo "warp-clang.so: this machine has warp $have, the device list pins $want" >&2; exit 1; }
+  tmp=$(mktemp -d)
+  mkdir -p "$tmp/warp/bin"
+  cp "$($py -c "import os, warp; print(os.path.dirname(warp.__file__))")/bin/warp-clang.so" "$tmp/warp/bin/"
+  tar -C "$tmp" -cf - warp | xz -T0 -6 > "$clang.tmp" && mv "$clang.tmp" "$clang"
+  rm -rf "$tmp"
+fi
 rm -rf .devstage && mkdir -p .devstage/b
-split -n "$n" -d "$archive" .devstage/part
+cat "$archive" "$clang" > .devstage/site.tar.xz
+split -n "$n" -d .devstage/site.tar.xz .devstage/part
 last=$(printf 'part%02d' $((n - 1)))
 for ((k = 0; k < n - 1; k++)); do
   mkdir -p .devstage/p$k && mv .devstage/part$(printf '%02d' $k) .devstage/p$k/
@@ -31,7 +48,8 @@ RECV
   chmod +x .devstage/p$k/recv.sh
 done
 mv .devstage/$last .devstage/b/
-sha256sum "$archive" | cut -d' ' -f1 > .devstage/b/sha256
+sha256sum .devstage/site.tar.xz | cut -d' ' -f1 > .devstage/b/sha256
+rm .devstage/site.tar.xz
 { echo "_n=$n _last=$last"; cat <<'ACT'
 # Device side: `source .devstage/b/activate.sh` unpacks the packages once per machine into
 # $HOME/site and puts them (and the project's root) on PYTHONPATH. Safe to source again.
@@ -49,7 +67,7 @@ if [[ ! -f $HOME/site/.ok || "$(cat $HOME/site/.ok)" != "$(cat "$_b/sha256")" ]]
   if [[ "$(sha256sum $HOME/devstage/site.tar.xz | cut -d' ' -f1)" != "$(cat "$_b/sha256")" ]]; then
     echo "activate: parts do not match (staged from another build?): stage again and repeat the recv calls" >&2; return 1
   fi
-  rm -rf $HOME/site && mkdir -p $HOME/site && xz -T0 -dc $HOME/devstage/site.tar.xz | tar -x -C $HOME/site \
+  rm -rf $HOME/site && mkdir -p $HOME/site && xz -T0 -dc $HOME/devstage/site.tar.xz | tar -x -i -C $HOME/site \
     || return 1
   # The bytecode pip writes at install (stage.sh installs with --no-compile, on another Python):
   # without it every process compiles these packages from source, and an image that sets
