@@ -34,8 +34,9 @@ if [ "$checks" = 1 ]; then
     --json-out "$out/checks/startup.json"
   check gpu_tests 150 python -m pytest -q -rA -p no:cacheprovider gpu_tests/test_ppo_cuda.py
   # gimwarp.evaluate on CUDA (a short rollout against the CPU's; an env per cell freed with it):
-  # the check before a 4096-trial Table I there
-  check gpu_eval 150 python -m pytest -q -rA -p no:cacheprovider gpu_tests/test_evaluate_cuda.py
+  # the check before a 4096-trial Table I there (its CPU side compiles the env's modules one at a time
+  # with Warp's CPU compiler: minutes, not seconds)
+  check gpu_eval 300 python -m pytest -q -rA -p no:cacheprovider gpu_tests/test_evaluate_cuda.py
   # the graph replay goes into training if its own test passed (-rA lists each test's outcome;
   # nothing when ONLY skips the check)
   if grep -q "^PASSED gpu_tests/test_ppo_cuda.py::test_graph_replayed_update_matches_the_eager_one" \
