@@ -16,10 +16,9 @@ import dataclasses
 import numpy as np
 import torch
 import tyro
-import warp as wp
 
 from gimwarp.env import Go2Env
-from gimwarp.evaluate import RANGES, TERRAINS, alive_mask, eval_env_config
+from gimwarp.evaluate import RANGES, TERRAINS, alive_mask, eval_env_config, rollout
 from gimwarp.export import load_actor
 
 
@@ -46,6 +45,8 @@ class Args:
 
 
 def roll(path: str, args: Args) -> dict[str, np.ndarray]:
+    """gimwarp.evaluate's rollout of one cell, with the estimator's velocity recorded at each policy
+    call (the step's observation); the counted steps' command, velocity and v_hat, (K, 2) each."""
     actor, cfg, _ = load_actor(path)
     env_cfg = eval_env_config(
         cfg.env, args.terrain, RANGES[args.command_range], num_envs=args.num_envs, steps=args.steps,
@@ -53,25 +54,19 @@ def roll(path: str, args: Args) -> dict[str, np.ndarray]:
     )  # fmt: skip
     env = Go2Env(env_cfg, device=args.device)
     actor.to(env.device)
-    cmd_t, lin_t = wp.to_torch(env.command), wp.to_torch(env.base_lin_vel)
     scale = cfg.env.observations.lin_vel_scale
-    has_estimator = hasattr(actor, "estimate")
-    rows = {k: [] for k in ("cmd", "vel", "vhat", "terminated")}
-    env.log_interval = 1 << 30
-    obs = env.get_observations()
-    with torch.inference_mode():
-        for _ in range(args.steps):
-            rows["cmd"].append(cmd_t[:, :2].clone())
-            if has_estimator:
-                rows["vhat"].append(actor.estimate(obs)[0][:, :2] / scale)
-            else:
-                rows["vhat"].append(torch.full_like(cmd_t[:, :2], float("nan")))
-            obs, _, done, extras = env.step(actor(obs))
-            rows["vel"].append(lin_t[:, :2].clone())
-            rows["terminated"].append(done.bool() & ~extras["time_outs"].bool())
-    out = {k: torch.stack(v).cpu() for k, v in rows.items()}
-    alive = alive_mask(out.pop("terminated"))
-    return {k: v[alive].numpy() for k, v in out.items()}
+    vhat = []
+
+    def recording_actor(obs):
+        if hasattr(actor, "estimate"):
+            vhat.append(actor.estimate(obs)[0][:, :2] / scale)
+        return actor(obs)
+
+    log = rollout(env, recording_actor, args.steps)
+    alive = alive_mask(log["terminated"]).cpu()
+    out = {"cmd": log["command"][..., :2], "vel": log["lin_vel_xy"]}
+    out["vhat"] = torch.stack(vhat) if vhat else torch.full_like(out["vel"], float("nan"))
+    return {k: v.cpu()[alive].numpy() for k, v in out.items()}
 
 
 def main(args: Args) -> None:
