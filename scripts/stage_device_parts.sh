@@ -78,19 +78,20 @@ if [[ ! -f $HOME/site/.ok || "$(cat $HOME/site/.ok)" != "$(cat "$_b/sha256")" ]]
   _t=$(date +%s)
   _torch=$(python -c "import importlib.util as u, os; print(os.path.dirname(u.find_spec('torch').origin))")
   _dirs=($HOME/site)
-  if ! ls "$_torch"/__pycache__/*.pyc > /dev/null 2>&1; then
+  _torch_pyc=$(ls "$_torch"/__pycache__/*.pyc 2>/dev/null | wc -l)
+  if [ "$_torch_pyc" = 0 ]; then
     for _m in torch torchgen functorch sympy mpmath numpy networkx scipy PIL jinja2 markupsafe fsspec \
         filelock triton yaml typing_extensions.py packaging; do
       [ -e "$(dirname "$_torch")/$_m" ] && _dirs+=("$(dirname "$_torch")/$_m")
     done
     mkdir -p $HOME/pycache && echo "prefix" > $HOME/site/.pycache_prefix
+    export PYTHONPYCACHEPREFIX=$HOME/pycache
   fi
-  [ -f $HOME/site/.pycache_prefix ] && export PYTHONPYCACHEPREFIX=$HOME/pycache
   python -m compileall -q -j 0 "${_dirs[@]}" > /dev/null 2>&1 || true
   cat "$_b/sha256" > $HOME/site/.ok
   echo "activate: unpacked into $HOME/site; bytecode of ${#_dirs[@]} folder(s) compiled in" \
     "$(( $(date +%s) - _t )) s (PYTHONDONTWRITEBYTECODE=${PYTHONDONTWRITEBYTECODE:-unset};" \
-    "torch's own bytecode: $(ls "$_torch"/__pycache__/*.pyc 2>/dev/null | wc -l) files)"
+    "torch's own bytecode: $_torch_pyc files)"
 fi
 [ -f $HOME/site/.pycache_prefix ] && export PYTHONPYCACHEPREFIX=$HOME/pycache
 export PYTHONPATH=$HOME/site:$PWD${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
