@@ -87,6 +87,8 @@ class Run:
     """Tag -> (iterations, values), sorted by iteration, one value per iteration."""
     settings: dict = dataclasses.field(default_factory=dict)
     """config.yaml flattened to dotted keys ({} without one)."""
+    resumes: list[int] = dataclasses.field(default_factory=list)
+    """Iterations at which a part of the run began from a checkpoint (see resume_iterations)."""
 
 
 NOT_A_SETTING = ("env.seed", "max_iterations", "save_interval", "logger", "log_project")
@@ -196,6 +198,20 @@ def read_scalars(run_dir: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     return out
 
 
+def resume_iterations(run_dir: str, last_iteration: int) -> list[int]:
+    """The first iteration of every part of a run that began from a checkpoint: N + 1 for each
+    earlier part's record run_info_to_N[_k].json (train.py keeps it on a resume in the same
+    folder; scripts/collect_chunk.sh writes one per device chunk, the last one included, hence
+    N < last_iteration). A resumed part's first iterations end episodes that began part-way, so
+    its scores jump there: the curves mark these iterations."""
+    ends = set()
+    for n in os.listdir(run_dir):
+        stem = n.removeprefix("run_info_to_").removesuffix(".json").split("_")[0]
+        if n.startswith("run_info_to_") and n.endswith(".json") and stem.isdigit():
+            ends.add(int(stem))
+    return [n + 1 for n in sorted(ends) if n < last_iteration]
+
+
 def load_run(run_dir: str) -> Run:
     cfg_path = os.path.join(run_dir, "config.yaml")
     variant, seed, num_envs = os.path.basename(os.path.dirname(os.path.abspath(run_dir))), None, None
@@ -207,7 +223,9 @@ def load_run(run_dir: str) -> Run:
         env = cfg.get("env", {}) or {}
         seed, num_envs = env.get("seed"), env.get("num_envs")
     scalars = _finite(read_scalars(run_dir))
-    return Run(os.path.normpath(run_dir), variant, seed, num_envs, scalars, _flatten(cfg))
+    last = max((int(steps[-1]) for steps, _ in scalars.values() if len(steps)), default=-1)
+    resumes = resume_iterations(run_dir, last)
+    return Run(os.path.normpath(run_dir), variant, seed, num_envs, scalars, _flatten(cfg), resumes)
 
 
 def _finite(scalars: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -396,7 +414,8 @@ def format_tables(summary: dict) -> str:
 
 
 def plot_curves(runs: list[Run], path: str) -> None:
-    """Fig. 4: NLTS, NATS, MRTL and MVC against the iteration, mean +- std band per variant."""
+    """Fig. 4: NLTS, NATS, MRTL and MVC against the iteration, mean +- std band per variant; a
+    dotted line in the variant's colour where one of its runs resumed from a checkpoint."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -408,9 +427,13 @@ def plot_curves(runs: list[Run], path: str) -> None:
             n = sum(1 for r in runs if r.variant == v and tag in r.scalars)
             (line,) = ax.plot(it, mean, label=f"{v} ({n} seed{'s' if n != 1 else ''})", lw=1.2)
             ax.fill_between(it, mean - std, mean + std, color=line.get_color(), alpha=0.25, lw=0)
+            for r in sorted({i for run in runs if run.variant == v for i in run.resumes}):
+                ax.axvline(r, color=line.get_color(), ls=":", lw=0.8, alpha=0.7)
         ax.set_title(f"{METRIC_TITLES[name]} ({name})")
         ax.set_xlabel("iteration")
         ax.grid(alpha=0.3)
+    if any(r.resumes for r in runs):
+        axes.flat[0].plot([], [], color="grey", ls=":", lw=0.8, label="resumed from a checkpoint")
     axes.flat[0].legend(fontsize=8)
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
