@@ -83,18 +83,24 @@ def main(args: Args) -> None:
         raise ValueError(f"--terrain {args.terrain!r} is invalid: allowed {list(TERRAINS)}")
     if args.command_range not in RANGES:
         raise ValueError(f"--command-range {args.command_range!r} is invalid: allowed {list(RANGES)}")
-    edges = np.asarray(args.bin_edges)
+    crange = RANGES[args.command_range]
     print(
         f"{args.terrain}, {args.command_range}: {args.num_envs} trials x {args.steps} steps, difficulty "
-        f"{args.difficulty}, seed {args.seed}, device {args.device}; per bin of |cmd_xy|: counted steps, "
-        "speed along the command (mean), across it (RMS), v_hat along it (mean), v_hat's RMS error (m/s)"
+        f"{args.difficulty}, seed {args.seed}, device {args.device}; counted steps per bin"
     )
-    yaw = RANGES[args.command_range].ang > 0
+    if crange.lin > 0:
+        print(
+            "  of |cmd_xy|: speed along the command (mean), across it (RMS), v_hat along it (mean), "
+            "v_hat's RMS error (m/s)"
+        )
+    if crange.ang > 0:
+        print("  of |cmd_wz|: yaw rate toward the command (mean), its RMS error against the command (rad/s)")
     for path in args.checkpoints:
         r = roll(path, args)
         print(path)
-        print_speed_table(r, edges)
-        if yaw:
+        if crange.lin > 0:
+            print_speed_table(r, np.asarray(args.bin_edges))
+        if crange.ang > 0:
             print_yaw_table(r, np.asarray(args.yaw_bin_edges))
 
 
