@@ -36,9 +36,10 @@ if [ "$checks" = 1 ]; then
   # gimwarp.evaluate on CUDA (a short rollout against the CPU's; an env per cell freed with it):
   # the check before a 4096-trial Table I there (its CPU side compiles the env's modules one at a time
   # with Warp's CPU compiler: minutes, not seconds)
-  check gpu_eval 300 python -m pytest -q -rA -p no:cacheprovider gpu_tests/test_evaluate_cuda.py
+  source scripts/gpu_eval_check.sh
+  check gpu_eval 300 "${eval_check_cmd[@]}"
   # passed: gpu_table1.sh on this machine and commit need not run it again
-  source scripts/gpu_eval_check.sh && { eval_check_recorded "$out/checks/gpu_eval.txt" 2>/dev/null || true; }
+  eval_check_recorded "$out/checks/gpu_eval.txt" 2>/dev/null || true
   # the graph replay goes into training if its own test passed (-rA lists each test's outcome;
   # nothing when ONLY skips the check)
   if grep -q "^PASSED gpu_tests/test_ppo_cuda.py::test_graph_replayed_update_matches_the_eager_one" \
