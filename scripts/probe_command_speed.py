@@ -104,6 +104,15 @@ def main(args: Args) -> None:
             print_yaw_table(r, np.asarray(args.yaw_bin_edges))
 
 
+def _bins(values: np.ndarray, edges: np.ndarray):
+    """(lower edge, upper edge, mask of the values in it) for each non-empty bin between edges."""
+    which = np.digitize(values, edges)
+    for b in range(1, len(edges)):
+        m = which == b
+        if m.any():
+            yield edges[b - 1], edges[b], m
+
+
 def print_speed_table(r: dict[str, np.ndarray], edges: np.ndarray) -> None:
     cmd = r["cmd"][:, :2]
     speed = np.linalg.norm(cmd, axis=-1)
@@ -113,13 +122,9 @@ def print_speed_table(r: dict[str, np.ndarray], edges: np.ndarray) -> None:
     vhat_along = (r["vhat"] * unit).sum(-1)
     vhat_err = np.linalg.norm(r["vhat"] - r["vel"], axis=-1)
     print(f"  {'|cmd| (m/s)':>12} {'steps':>7} {'along':>7} {'across':>7} {'v_hat':>7} {'error':>7}")
-    which = np.digitize(speed, edges)
-    for b in range(1, len(edges)):
-        m = which == b
-        if not m.any():
-            continue
+    for lo, hi, m in _bins(speed, edges):
         print(
-            f"  [{edges[b - 1]:.1f}, {edges[b]:.1f}) {int(m.sum()):>7} {along[m].mean():>7.3f} "
+            f"  [{lo:.1f}, {hi:.1f}) {int(m.sum()):>7} {along[m].mean():>7.3f} "
             f"{np.sqrt((across[m] ** 2).mean()):>7.3f} {vhat_along[m].mean():>7.3f} "
             f"{np.sqrt((vhat_err[m] ** 2).mean()):>7.3f}"
         )
@@ -130,13 +135,9 @@ def print_yaw_table(r: dict[str, np.ndarray], edges: np.ndarray) -> None:
     toward = r["wz"] * np.sign(cmd)  # the yaw rate in the command's direction
     err = r["wz"] - cmd
     print(f"  {'|cmd_wz| (rad/s)':>16} {'steps':>7} {'toward':>7} {'rms err':>7}")
-    which = np.digitize(np.abs(cmd), edges)
-    for b in range(1, len(edges)):
-        m = which == b
-        if not m.any():
-            continue
+    for lo, hi, m in _bins(np.abs(cmd), edges):
         print(
-            f"  [{edges[b - 1]:.1f}, {edges[b]:.1f}) {'':>4} {int(m.sum()):>7} {toward[m].mean():>7.3f} "
+            f"  [{lo:.1f}, {hi:.1f}) {'':>4} {int(m.sum()):>7} {toward[m].mean():>7.3f} "
             f"{np.sqrt((err[m] ** 2).mean()):>7.3f}"
         )
 
